@@ -1,0 +1,286 @@
+"""Membership functions (ANFIS layer 1) with batched premise parameters.
+
+Every membership-function (MF) module holds its parameters as ``(S, D, M)``
+tensors, one per named parameter, and maps inputs ``x: (B, S, D)`` to grades
+``mu: (B, S, D, M)``.  Parameters are stored directly (MATLAB's convention), and
+:meth:`MembershipFunction.project_` restores validity after a gradient step
+(widths and slopes positive, breakpoints ordered).
+
+Initialisation follows MATLAB ``genfis`` grid partition from per-input data
+ranges ``[lo, hi]`` with ``w = (hi - lo) / (2 (M - 1))``:
+
+========  ===========================================
+gbell     a = w, b = 2, c = linspace(lo, hi, M)
+gauss     sigma = w / sqrt(2 ln 2), c as above
+tri       [c - 2w, c, c + 2w]
+trap      [c - 1.4w, c - 0.6w, c + 0.6w, c + 1.4w]
+========  ===========================================
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Dict, List, Tuple, Type
+
+import torch
+from torch import Tensor, nn
+
+__all__ = [
+    "MembershipFunction",
+    "GBellMF",
+    "GaussMF",
+    "TriMF",
+    "TrapMF",
+    "MF_TYPES",
+    "make_membership",
+    "grid_width",
+]
+
+
+def grid_width(lo: Tensor, hi: Tensor, n_mfs: int) -> Tuple[Tensor, Tensor]:
+    """Centres and half-spacing of a MATLAB grid partition.
+
+    Args:
+        lo, hi: ``(S, D)`` data range per system and input.
+        n_mfs: ``M``.
+
+    Returns:
+        ``centres (S, D, M)`` evenly spaced over ``[lo, hi]`` and ``w (S, D, 1)``,
+        ``(hi - lo) / (2 (M - 1))`` (for ``M = 1``: centre the midpoint, ``w = hi - lo``).
+    """
+    span = (hi - lo).unsqueeze(-1)  # (S, D, 1)
+    if n_mfs == 1:
+        return (lo + hi).unsqueeze(-1) / 2, span
+    steps = torch.linspace(0.0, 1.0, n_mfs, dtype=lo.dtype, device=lo.device)  # (M,)
+    centres = lo.unsqueeze(-1) + span * steps  # (S, D, M)
+    return centres, span / (2 * (n_mfs - 1))
+
+
+class MembershipFunction(nn.Module):
+    """Base class: ``forward(x (B, S, D)) -> mu (B, S, D, M)``.
+
+    Subclasses declare ``param_names`` (MATLAB parameter order, e.g. ``a b c``
+    for ``gbellmf``), ``matlab_name`` and which parameters are measured in input
+    units (``scaled``: they scale with the input range, which optimisers use to
+    make learning rates dimensionless).
+    """
+
+    param_names: List[str] = []
+    scaled: List[bool] = []
+    matlab_name: str = ""
+
+    def __init__(self, n_systems: int, n_inputs: int, n_mfs: int,
+                 dtype: torch.dtype | None = None, device: torch.device | str | None = None) -> None:
+        super().__init__()
+        if n_systems < 1 or n_inputs < 1 or n_mfs < 1:
+            raise ValueError(
+                f"expected n_systems, n_inputs, n_mfs >= 1, got {n_systems}, {n_inputs}, {n_mfs}")
+        self.n_systems = n_systems
+        self.n_inputs = n_inputs
+        self.n_mfs = n_mfs
+        for name in self.param_names:
+            self.register_parameter(
+                name, nn.Parameter(torch.zeros(n_systems, n_inputs, n_mfs, dtype=dtype, device=device)))
+        # A default partition of [-1, 1] so that a fresh module is usable.
+        lo = -torch.ones(n_systems, n_inputs, dtype=self.centre_param().dtype, device=device)
+        self.init_grid_(lo, -lo)
+
+    # -- parameter access -------------------------------------------------
+    @torch.jit.unused
+    def centre_param(self) -> Tensor:
+        return getattr(self, self.param_names[-1])
+
+    @torch.jit.unused
+    def premise_parameters(self) -> List[nn.Parameter]:
+        """The premise parameters, each ``(S, D, M)``, in ``param_names`` order."""
+        return [getattr(self, n) for n in self.param_names]
+
+    @torch.jit.unused
+    def stacked(self) -> Tensor:
+        """All parameters as one ``(S, D, M, K)`` tensor (K = len(param_names))."""
+        return torch.stack([p.detach() for p in self.premise_parameters()], dim=-1)
+
+    @torch.jit.unused
+    def load_stacked_(self, values: Tensor) -> None:
+        """Set parameters from ``values (S, D, M, K)`` (MATLAB order), then validate."""
+        expected = (self.n_systems, self.n_inputs, self.n_mfs, len(self.param_names))
+        if tuple(values.shape) != expected:
+            raise ValueError(f"expected MF parameters of shape {expected}, got {tuple(values.shape)}")
+        with torch.no_grad():
+            for k, p in enumerate(self.premise_parameters()):
+                p.copy_(values[..., k])
+        self.project_()
+
+    # -- to be provided by subclasses --------------------------------------
+    @torch.jit.unused
+    def init_grid_(self, lo: Tensor, hi: Tensor) -> None:  # pragma: no cover - abstract
+        """MATLAB genfis grid initialisation from ``lo, hi: (S, D)``."""
+        raise NotImplementedError
+
+    @torch.jit.unused
+    def project_(self) -> None:  # pragma: no cover - abstract
+        """Restore parameter validity in place (no gradient)."""
+        raise NotImplementedError
+
+    @torch.jit.unused
+    def scale_tensors(self, input_span: Tensor) -> List[Tensor]:
+        """Per-parameter scales, each broadcastable to ``(S, D, M)``.
+
+        ``input_span: (S, D)``; parameters measured in input units get the span,
+        dimensionless ones get 1.
+        """
+        span = input_span.unsqueeze(-1)  # (S, D, 1)
+        return [span if s else torch.ones_like(span) for s in self.scaled]
+
+
+class GBellMF(MembershipFunction):
+    """Generalized bell ``1 / (1 + |(x - c) / a|^(2 b))`` (MATLAB ``gbellmf [a b c]``).
+
+    ``a`` and ``b`` are kept ``>= min_a`` and ``>= min_b``.  The gradient is finite
+    at ``x == c`` (the squared distance is floored at 1e-30, below float32 resolution
+    of any grade).
+    """
+
+    param_names = ["a", "b", "c"]
+    scaled = [True, False, True]
+    matlab_name = "gbellmf"
+
+    def __init__(self, n_systems: int, n_inputs: int, n_mfs: int,
+                 dtype: torch.dtype | None = None, device: torch.device | str | None = None,
+                 min_a: float = 1e-9, min_b: float = 1e-2) -> None:
+        self.min_a = min_a
+        self.min_b = min_b
+        super().__init__(n_systems, n_inputs, n_mfs, dtype, device)
+
+    def forward(self, x: Tensor) -> Tensor:
+        """``x: (B, S, D) -> (B, S, D, M)``."""
+        t = (x.unsqueeze(-1) - self.c) / self.a  # (B, S, D, M)
+        t2 = (t * t).clamp_min(1e-30)  # keeps d/dc finite at x == c for any b
+        return 1.0 / (1.0 + t2.pow(self.b))
+
+    @torch.jit.unused
+    def init_grid_(self, lo: Tensor, hi: Tensor) -> None:
+        centres, w = grid_width(lo, hi, self.n_mfs)
+        with torch.no_grad():
+            self.a.copy_(w.expand_as(centres))
+            self.b.fill_(2.0)
+            self.c.copy_(centres)
+
+    @torch.jit.unused
+    def project_(self) -> None:
+        with torch.no_grad():
+            self.a.clamp_(min=self.min_a)
+            self.b.clamp_(min=self.min_b)
+
+
+class GaussMF(MembershipFunction):
+    """Gaussian ``exp(-(x - c)^2 / (2 sigma^2))`` (MATLAB ``gaussmf [sigma c]``)."""
+
+    param_names = ["sigma", "c"]
+    scaled = [True, True]
+    matlab_name = "gaussmf"
+
+    def __init__(self, n_systems: int, n_inputs: int, n_mfs: int,
+                 dtype: torch.dtype | None = None, device: torch.device | str | None = None,
+                 min_sigma: float = 1e-9) -> None:
+        self.min_sigma = min_sigma
+        super().__init__(n_systems, n_inputs, n_mfs, dtype, device)
+
+    def forward(self, x: Tensor) -> Tensor:
+        """``x: (B, S, D) -> (B, S, D, M)``."""
+        t = (x.unsqueeze(-1) - self.c) / self.sigma  # (B, S, D, M)
+        return torch.exp(-0.5 * t * t)
+
+    @torch.jit.unused
+    def init_grid_(self, lo: Tensor, hi: Tensor) -> None:
+        centres, w = grid_width(lo, hi, self.n_mfs)
+        with torch.no_grad():
+            self.sigma.copy_((w / math.sqrt(2.0 * math.log(2.0))).expand_as(centres))
+            self.c.copy_(centres)
+
+    @torch.jit.unused
+    def project_(self) -> None:
+        with torch.no_grad():
+            self.sigma.clamp_(min=self.min_sigma)
+
+
+def _ramp(num: Tensor, den: Tensor) -> Tensor:
+    """``num / den`` for a breakpoint ramp; a zero-width ramp is a step (1 where num >= 0)."""
+    safe = torch.where(den > 0, den, torch.ones_like(den))
+    return torch.where(den > 0, num / safe, (num >= 0).to(num.dtype))
+
+
+class TriMF(MembershipFunction):
+    """Triangle ``max(min((x-a)/(b-a), (c-x)/(c-b)), 0)`` (MATLAB ``trimf [a b c]``).
+
+    Breakpoints are kept ordered ``a <= b <= c`` by sorting.
+    """
+
+    param_names = ["a", "b", "c"]
+    scaled = [True, True, True]
+    matlab_name = "trimf"
+
+    def forward(self, x: Tensor) -> Tensor:
+        """``x: (B, S, D) -> (B, S, D, M)``."""
+        xe = x.unsqueeze(-1)  # (B, S, D, 1)
+        left = _ramp(xe - self.a, self.b - self.a)
+        right = _ramp(self.c - xe, self.c - self.b)
+        return torch.minimum(left, right).clamp(min=0.0, max=1.0)
+
+    @torch.jit.unused
+    def init_grid_(self, lo: Tensor, hi: Tensor) -> None:
+        centres, w = grid_width(lo, hi, self.n_mfs)
+        with torch.no_grad():
+            self.a.copy_(centres - 2 * w)
+            self.b.copy_(centres)
+            self.c.copy_(centres + 2 * w)
+
+    @torch.jit.unused
+    def project_(self) -> None:
+        with torch.no_grad():
+            ordered = torch.sort(self.stacked(), dim=-1).values
+            for k, p in enumerate(self.premise_parameters()):
+                p.copy_(ordered[..., k])
+
+
+class TrapMF(TriMF):
+    """Trapezoid ``max(min((x-a)/(b-a), 1, (d-x)/(d-c)), 0)`` (MATLAB ``trapmf [a b c d]``)."""
+
+    param_names = ["a", "b", "c", "d"]
+    scaled = [True, True, True, True]
+    matlab_name = "trapmf"
+
+    def forward(self, x: Tensor) -> Tensor:
+        """``x: (B, S, D) -> (B, S, D, M)``."""
+        xe = x.unsqueeze(-1)  # (B, S, D, 1)
+        left = _ramp(xe - self.a, self.b - self.a)
+        right = _ramp(self.d - xe, self.d - self.c)
+        return torch.minimum(left, right).clamp(min=0.0, max=1.0)
+
+    @torch.jit.unused
+    def init_grid_(self, lo: Tensor, hi: Tensor) -> None:
+        centres, w = grid_width(lo, hi, self.n_mfs)
+        with torch.no_grad():
+            self.a.copy_(centres - 1.4 * w)
+            self.b.copy_(centres - 0.6 * w)
+            self.c.copy_(centres + 0.6 * w)
+            self.d.copy_(centres + 1.4 * w)
+
+
+MF_TYPES: Dict[str, Type[MembershipFunction]] = {
+    "gbell": GBellMF,
+    "gauss": GaussMF,
+    "tri": TriMF,
+    "trap": TrapMF,
+}
+
+
+def make_membership(kind: str, n_systems: int, n_inputs: int, n_mfs: int,
+                    dtype: torch.dtype | None = None,
+                    device: torch.device | str | None = None) -> MembershipFunction:
+    """Build an MF module by short name (``gbell``, ``gauss``, ``tri``, ``trap``)."""
+    try:
+        cls = MF_TYPES[kind]
+    except KeyError:
+        raise ValueError(f"expected mf to be one of {sorted(MF_TYPES)}, got {kind!r}") from None
+    return cls(n_systems, n_inputs, n_mfs, dtype=dtype, device=device)

@@ -1,0 +1,56 @@
+"""Grid-partition rule layer (ANFIS layers 2-3): product T-norm and normalisation."""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor, nn
+
+__all__ = ["grid_rule_index", "GridRules", "normalize_firing"]
+
+
+def grid_rule_index(n_inputs: int, n_mfs: int) -> Tensor:
+    """MF index of every rule of a full grid, MATLAB order (last input varies fastest).
+
+    Returns:
+        ``(R, D)`` long tensor, ``R = M**D``; row ``r`` is the mixed-radix
+        decomposition of ``r`` (rule 0 = ``(0, ..., 0)``, rule 1 = ``(0, ..., 0, 1)``).
+    """
+    if n_inputs < 1 or n_mfs < 1:
+        raise ValueError(f"expected n_inputs >= 1 and n_mfs >= 1, got {n_inputs} and {n_mfs}")
+    r = torch.arange(n_mfs ** n_inputs)
+    powers = n_mfs ** torch.arange(n_inputs - 1, -1, -1)  # (D,)
+    return (r.unsqueeze(1) // powers) % n_mfs  # (R, D)
+
+
+class GridRules(nn.Module):
+    """Rule strengths of a full grid: ``w_r = prod_d mu[d, index[r, d]]``.
+
+    The product is built by successive outer products over the inputs (a loop
+    over D, never over rules or systems), which yields exactly the MATLAB rule
+    order of :func:`grid_rule_index`; the index itself is kept as a buffer for
+    export and inspection.
+    """
+
+    def __init__(self, n_inputs: int, n_mfs: int) -> None:
+        super().__init__()
+        self.n_inputs = n_inputs
+        self.n_mfs = n_mfs
+        self.n_rules = n_mfs ** n_inputs
+        self.register_buffer("index", grid_rule_index(n_inputs, n_mfs), persistent=False)
+
+    def forward(self, mu: Tensor) -> Tensor:
+        """``mu: (B, S, D, M) -> w: (B, S, R)``."""
+        w = mu[:, :, 0, :]  # (B, S, M)
+        for d in range(1, self.n_inputs):
+            # (B, S, R_d, 1) * (B, S, 1, M) -> (B, S, R_d * M): new input varies fastest
+            w = (w.unsqueeze(-1) * mu[:, :, d, :].unsqueeze(-2)).flatten(-2)
+        return w
+
+
+def normalize_firing(w: Tensor, eps: float = 1e-12) -> Tensor:
+    """Normalised strengths ``wbar = w / max(sum_r w, eps)``: ``(B, S, R) -> (B, S, R)``.
+
+    Where no rule fires the strengths stay zero (and so does the output)
+    instead of becoming NaN.
+    """
+    return w / w.sum(-1, keepdim=True).clamp_min(eps)
