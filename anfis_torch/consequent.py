@@ -1,4 +1,8 @@
-"""Sugeno consequents (ANFIS layers 4-5): zero or first order, MATLAB layout."""
+"""Sugeno consequents (ANFIS layers 4-5): zero or first order, MATLAB layout.
+
+Inside the model tensors are batch-innermost: inputs ``xt: (S, D, B)``,
+normalised strengths ``wbar: (S, R, B)``.
+"""
 
 from __future__ import annotations
 
@@ -8,16 +12,16 @@ from torch import Tensor, nn
 __all__ = ["SugenoConsequent", "regressors"]
 
 
-def regressors(x: Tensor, order: int) -> Tensor:
-    """Consequent regressors per sample: ``x: (B, S, D) -> (B, S, P)``.
+def regressors(xt: Tensor, order: int) -> Tensor:
+    """Consequent regressors: ``xt: (S, D, B) -> (S, P, B)``.
 
     First order: ``[x_1, ..., x_D, 1]`` (constant term last, as MATLAB's
     ``linear`` output MF); zero order: ``[1]``.
     """
-    ones = torch.ones_like(x[..., :1])  # (B, S, 1)
+    ones = torch.ones_like(xt[:, :1])  # (S, 1, B)
     if order == 0:
         return ones
-    return torch.cat([x, ones], dim=-1)  # (B, S, D + 1)
+    return torch.cat([xt, ones], dim=1)  # (S, D + 1, B)
 
 
 class SugenoConsequent(nn.Module):
@@ -37,13 +41,15 @@ class SugenoConsequent(nn.Module):
             torch.zeros(n_systems, n_rules, self.n_params, dtype=dtype, device=device),
             requires_grad=False)
 
-    def design_matrix(self, wbar: Tensor, x: Tensor) -> Tensor:
-        """Rows of the least-squares problem: ``wbar (B, S, R), x (B, S, D) -> A (B, S, R*P)``."""
-        xa = regressors(x, self.order)  # (B, S, P)
-        return (wbar.unsqueeze(-1) * xa.unsqueeze(-2)).flatten(-2)  # (B, S, R * P)
+    def design_matrix(self, wbar: Tensor, xt: Tensor) -> Tensor:
+        """Transposed least-squares rows: ``wbar (S, R, B), xt (S, D, B) -> At (S, R*P, B)``.
 
-    def forward(self, wbar: Tensor, x: Tensor) -> Tensor:
-        """``wbar (B, S, R), x (B, S, D) -> y (B, S)``."""
-        xa = regressors(x, self.order)  # (B, S, P)
-        f = torch.einsum("bsp,srp->bsr", xa, self.theta)  # (B, S, R)
-        return (wbar * f).sum(-1)
+        Row ``r*P + p`` is ``wbar_r * x_p``; the output is ``theta.reshape(S, 1, R*P) @ At``.
+        """
+        xa = regressors(xt, self.order)  # (S, P, B)
+        return (wbar.unsqueeze(2) * xa.unsqueeze(1)).flatten(1, 2)  # (S, R * P, B)
+
+    def forward(self, wbar: Tensor, xt: Tensor) -> Tensor:
+        """``wbar (S, R, B), xt (S, D, B) -> y (S, B)``."""
+        f = torch.bmm(self.theta, regressors(xt, self.order))  # (S, R, B)
+        return (wbar * f).sum(1)

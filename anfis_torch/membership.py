@@ -1,8 +1,10 @@
 """Membership functions (ANFIS layer 1) with batched premise parameters.
 
 Every membership-function (MF) module holds its parameters as ``(S, D, M)``
-tensors, one per named parameter, and maps inputs ``x: (B, S, D)`` to grades
-``mu: (B, S, D, M)``.  Parameters are stored directly (MATLAB's convention), and
+tensors, one per named parameter, and maps inputs ``xt: (S, D, B)`` to grades
+``mu: (S, D, M, B)``.  The batch is the innermost (contiguous) dimension inside
+the model: element-wise kernels then run over long rows instead of rows of
+length ``M``, which is several times faster on CPU.  Parameters are stored directly (MATLAB's convention), and
 :meth:`MembershipFunction.project_` restores validity after a gradient step
 (widths and slopes positive, breakpoints ordered).
 
@@ -57,7 +59,7 @@ def grid_width(lo: Tensor, hi: Tensor, n_mfs: int) -> Tuple[Tensor, Tensor]:
 
 
 class MembershipFunction(nn.Module):
-    """Base class: ``forward(x (B, S, D)) -> mu (B, S, D, M)``.
+    """Base class: ``forward(xt (S, D, B)) -> mu (S, D, M, B)``.
 
     Subclasses declare ``param_names`` (MATLAB parameter order, e.g. ``a b c``
     for ``gbellmf``), ``matlab_name`` and which parameters are measured in input
@@ -152,11 +154,11 @@ class GBellMF(MembershipFunction):
         self.min_b = min_b
         super().__init__(n_systems, n_inputs, n_mfs, dtype, device)
 
-    def forward(self, x: Tensor) -> Tensor:
-        """``x: (B, S, D) -> (B, S, D, M)``."""
-        t = (x.unsqueeze(-1) - self.c) / self.a  # (B, S, D, M)
+    def forward(self, xt: Tensor) -> Tensor:
+        """``xt: (S, D, B) -> (S, D, M, B)``."""
+        t = (xt.unsqueeze(2) - self.c.unsqueeze(-1)) / self.a.unsqueeze(-1)  # (S, D, M, B)
         t2 = (t * t).clamp_min(1e-30)  # keeps d/dc finite at x == c for any b
-        return 1.0 / (1.0 + t2.pow(self.b))
+        return 1.0 / (1.0 + t2.pow(self.b.unsqueeze(-1)))
 
     @torch.jit.unused
     def init_grid_(self, lo: Tensor, hi: Tensor) -> None:
@@ -186,9 +188,9 @@ class GaussMF(MembershipFunction):
         self.min_sigma = min_sigma
         super().__init__(n_systems, n_inputs, n_mfs, dtype, device)
 
-    def forward(self, x: Tensor) -> Tensor:
-        """``x: (B, S, D) -> (B, S, D, M)``."""
-        t = (x.unsqueeze(-1) - self.c) / self.sigma  # (B, S, D, M)
+    def forward(self, xt: Tensor) -> Tensor:
+        """``xt: (S, D, B) -> (S, D, M, B)``."""
+        t = (xt.unsqueeze(2) - self.c.unsqueeze(-1)) / self.sigma.unsqueeze(-1)  # (S, D, M, B)
         return torch.exp(-0.5 * t * t)
 
     @torch.jit.unused
@@ -220,11 +222,12 @@ class TriMF(MembershipFunction):
     scaled = [True, True, True]
     matlab_name = "trimf"
 
-    def forward(self, x: Tensor) -> Tensor:
-        """``x: (B, S, D) -> (B, S, D, M)``."""
-        xe = x.unsqueeze(-1)  # (B, S, D, 1)
-        left = _ramp(xe - self.a, self.b - self.a)
-        right = _ramp(self.c - xe, self.c - self.b)
+    def forward(self, xt: Tensor) -> Tensor:
+        """``xt: (S, D, B) -> (S, D, M, B)``."""
+        xe = xt.unsqueeze(2)  # (S, D, 1, B)
+        a, b, c = self.a.unsqueeze(-1), self.b.unsqueeze(-1), self.c.unsqueeze(-1)  # (S, D, M, 1)
+        left = _ramp(xe - a, b - a)
+        right = _ramp(c - xe, c - b)
         return torch.minimum(left, right).clamp(min=0.0, max=1.0)
 
     @torch.jit.unused
@@ -250,11 +253,13 @@ class TrapMF(TriMF):
     scaled = [True, True, True, True]
     matlab_name = "trapmf"
 
-    def forward(self, x: Tensor) -> Tensor:
-        """``x: (B, S, D) -> (B, S, D, M)``."""
-        xe = x.unsqueeze(-1)  # (B, S, D, 1)
-        left = _ramp(xe - self.a, self.b - self.a)
-        right = _ramp(self.d - xe, self.d - self.c)
+    def forward(self, xt: Tensor) -> Tensor:
+        """``xt: (S, D, B) -> (S, D, M, B)``."""
+        xe = xt.unsqueeze(2)  # (S, D, 1, B)
+        a, b = self.a.unsqueeze(-1), self.b.unsqueeze(-1)  # (S, D, M, 1)
+        c, d = self.c.unsqueeze(-1), self.d.unsqueeze(-1)
+        left = _ramp(xe - a, b - a)
+        right = _ramp(d - xe, d - c)
         return torch.minimum(left, right).clamp(min=0.0, max=1.0)
 
     @torch.jit.unused

@@ -66,35 +66,45 @@ class ANFIS(nn.Module):
                                                        device=ref.device))
 
     # -- tensor-only path (scriptable) ---------------------------------------
-    def _expand(self, x: Tensor) -> Tensor:
-        """``(B, D)`` or ``(B, S, D)`` -> ``(B, S, D)`` (a view for shared input)."""
+    def _transpose_input(self, x: Tensor) -> Tensor:
+        """``(B, D)`` or ``(B, S, D)`` -> batch-innermost ``xt (S, D, B)``."""
         if x.dim() == 2 and x.size(1) == self.n_inputs:
-            return x.unsqueeze(1).expand(-1, self.n_systems, -1)  # (B, S, D)
+            return x.t().unsqueeze(0).expand(self.n_systems, -1, -1)  # (S, D, B)
         if x.dim() == 3 and x.size(1) == self.n_systems and x.size(2) == self.n_inputs:
-            return x
+            return x.permute(1, 2, 0)  # (S, D, B)
         raise ValueError("expected x of shape (B, " + str(self.n_inputs) + ") or (B, "
                          + str(self.n_systems) + ", " + str(self.n_inputs) + "), got "
                          + str(list(x.shape)))
 
+    def _firing(self, xt: Tensor) -> Tensor:
+        """``xt (S, D, B) -> wbar (S, R, B)``."""
+        return normalize_firing(self.rules(self.membership(xt)), self.eps)
+
     def normalized_firing(self, x: Tensor) -> Tensor:
         """``x: (B, D) | (B, S, D) -> wbar: (B, S, R)``."""
-        xs = self._expand(x)
-        return normalize_firing(self.rules(self.membership(xs)), self.eps)
+        return self._firing(self._transpose_input(x)).permute(2, 0, 1)
+
+    def membership_grades(self, x: Tensor) -> Tensor:
+        """``x: (B, D) | (B, S, D) -> mu: (B, S, D, M)``."""
+        return self.membership(self._transpose_input(x)).permute(3, 0, 1, 2)
+
+    def design_matrix_t(self, x: Tensor) -> Tensor:
+        """Transposed least-squares design matrix: ``x -> At (S, R*P, B)``.
+
+        The output is ``theta.reshape(S, 1, R*P) @ At``; this batch-innermost
+        layout feeds ``At @ At^T`` without a copy.
+        """
+        xt = self._transpose_input(x)
+        return self.consequent.design_matrix(self._firing(xt), xt)
 
     def design_matrix(self, x: Tensor) -> Tensor:
-        """Least-squares rows for the consequents: ``x -> A (B, S, R*P)``.
-
-        The output is ``(A * theta.reshape(S, R*P)).sum(-1)``.
-        """
-        xs = self._expand(x)
-        wbar = normalize_firing(self.rules(self.membership(xs)), self.eps)
-        return self.consequent.design_matrix(wbar, xs)
+        """Least-squares rows for the consequents: ``x -> A (B, S, R*P)``."""
+        return self.design_matrix_t(x).permute(2, 0, 1)
 
     def forward(self, x: Tensor) -> Tensor:
         """``x: (B, D) | (B, S, D) -> (B, S)``."""
-        xs = self._expand(x)
-        wbar = normalize_firing(self.rules(self.membership(xs)), self.eps)  # (B, S, R)
-        return self.consequent(wbar, xs)
+        xt = self._transpose_input(x)  # (S, D, B)
+        return self.consequent(self._firing(xt), xt).t()  # (B, S)
 
     # -- Python-side helpers ---------------------------------------------------
     @property
@@ -115,10 +125,10 @@ class ANFIS(nn.Module):
         Centres evenly spaced over each input's range, widths from the spacing,
         consequents zero; records the range in ``input_lower/upper``.
         """
-        xs = self._expand(torch.as_tensor(x, dtype=self.input_lower.dtype,
-                                          device=self.input_lower.device))
-        lo = xs.amin(0)  # (S, D)
-        hi = xs.amax(0)
+        xt = self._transpose_input(torch.as_tensor(x, dtype=self.input_lower.dtype,
+                                                   device=self.input_lower.device))
+        lo = xt.amin(-1)  # (S, D)
+        hi = xt.amax(-1)
         flat = (hi - lo) <= 0
         if bool(flat.any()):
             s, d = (int(i) for i in flat.nonzero()[0])

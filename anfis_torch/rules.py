@@ -39,18 +39,18 @@ class GridRules(nn.Module):
         self.register_buffer("index", grid_rule_index(n_inputs, n_mfs), persistent=False)
 
     def forward(self, mu: Tensor) -> Tensor:
-        """``mu: (B, S, D, M) -> w: (B, S, R)``."""
-        w = mu[:, :, 0, :]  # (B, S, M)
+        """``mu: (S, D, M, B) -> w: (S, R, B)``."""
+        w = mu[:, 0]  # (S, M, B)
         for d in range(1, self.n_inputs):
-            # (B, S, R_d, 1) * (B, S, 1, M) -> (B, S, R_d * M): new input varies fastest
-            w = (w.unsqueeze(-1) * mu[:, :, d, :].unsqueeze(-2)).flatten(-2)
+            # (S, R_d, 1, B) * (S, 1, M, B) -> (S, R_d * M, B): the new input varies fastest
+            w = (w.unsqueeze(2) * mu[:, d].unsqueeze(1)).flatten(1, 2)
         return w
 
 
 def normalize_firing(w: Tensor, eps: float = 1e-12) -> Tensor:
-    """Normalised strengths ``wbar = w / max(sum_r w, eps)``: ``(B, S, R) -> (B, S, R)``.
+    """Normalised strengths ``wbar = w / max(sum_r w, eps)``: ``(S, R, B) -> (S, R, B)``.
 
     Where no rule fires the strengths stay zero (and so does the output)
     instead of becoming NaN.
     """
-    return w / w.sum(-1, keepdim=True).clamp_min(eps)
+    return w / w.sum(1, keepdim=True).clamp_min(eps)

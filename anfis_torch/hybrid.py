@@ -1,0 +1,368 @@
+"""Jang's hybrid learning rule for a batched ANFIS bank (DESIGN §3).
+
+One epoch, for all ``S`` systems at once:
+
+1. premises fixed: accumulate the Gram sums of the consequent design matrix
+   over the training mini-batches and solve the ridge least squares
+   (:mod:`anfis_torch.lse`);
+2. consequents fixed: a forward/backward pass over the same data gives the
+   training RMSE per system (measured, as in MATLAB, after the LSE and before
+   the gradient step) and the full-batch premise gradient;
+3. validation RMSE at the same parameters; each system remembers its
+   parameters from its own best epoch;
+4. premise step (:mod:`anfis_torch.premise`), then MF validity is restored.
+
+:class:`HybridLearner` holds those steps as methods so the Lightning module
+drives exactly the same code; :func:`fit_hybrid` is the plain loop.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+import warnings
+from dataclasses import dataclass, field
+from typing import Dict, Iterable, Iterator, List, Optional, Tuple
+
+import torch
+from torch import Tensor
+
+from .checks import check_inputs, check_targets
+from .lse import GramAccumulator, LinearSolver, make_solver
+from .model import ANFIS
+from .premise import PremiseOptimizer, make_premise_optimizer
+
+__all__ = ["History", "HybridLearner", "fit_hybrid", "iterate_batches"]
+
+Batch = Tuple[Tensor, Tensor]
+
+
+@dataclass
+class History:
+    """Per-epoch, per-system training record.
+
+    Attributes:
+        train_rmse: ``(E, S)`` training RMSE after each epoch's least squares.
+        val_rmse: ``(E, S)`` validation RMSE at the same parameters, or ``None``.
+        step_size: ``(E, S)`` premise step size (Jang ``k``) or learning rate used.
+        best_epoch: ``(S,)`` epoch whose parameters each system keeps.
+        restored: what ``best_epoch`` refers to: ``"val"``, ``"train"`` or ``"last"``.
+        seconds: wall time of the fit.
+    """
+
+    train_rmse: Tensor
+    val_rmse: Optional[Tensor]
+    step_size: Tensor
+    best_epoch: Tensor
+    restored: str
+    seconds: float
+    epochs: int = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.epochs = int(self.train_rmse.shape[0])
+
+    def to_dict(self) -> Dict[str, object]:
+        """Plain lists, for JSON."""
+        return {
+            "train_rmse": self.train_rmse.tolist(),
+            "val_rmse": None if self.val_rmse is None else self.val_rmse.tolist(),
+            "step_size": self.step_size.tolist(),
+            "best_epoch": self.best_epoch.tolist(),
+            "restored": self.restored,
+            "seconds": self.seconds,
+        }
+
+
+def iterate_batches(x: Tensor, y: Tensor, batch_size: Optional[int]) -> Iterator[Batch]:
+    """Contiguous mini-batches of ``x (N, ...)`` and ``y (N, S)`` (all at once for ``None``)."""
+    n = x.shape[0]
+    step = n if batch_size is None or batch_size >= n else int(batch_size)
+    for i in range(0, n, step):
+        yield x[i:i + step], y[i:i + step]
+
+
+class HybridLearner:
+    """The steps of a hybrid epoch on one :class:`ANFIS` bank.
+
+    Args:
+        model: the bank (its premises are updated in place).
+        optimizer: a :class:`PremiseOptimizer` over ``model.premise_parameters()``.
+        solver: consequent least-squares solver.
+        restore: ``"best"`` (each system keeps its best epoch: validation error when
+            validation data are given, otherwise training error, like MATLAB's
+            ``chkFIS`` / ``fis``) or ``"last"``.
+    """
+
+    def __init__(self, model: ANFIS, optimizer: PremiseOptimizer, solver: LinearSolver,
+                 restore: str = "best") -> None:
+        if restore not in ("best", "last"):
+            raise ValueError(f"expected restore 'best' or 'last', got {restore!r}")
+        self.model = model
+        self.optimizer = optimizer
+        self.solver = solver
+        self.restore = restore
+        self.train_rmse: List[Tensor] = []
+        self.val_rmse: List[Tensor] = []
+        self.step_sizes: List[Tensor] = []
+        s = model.n_systems
+        self.best_error = torch.full((s,), math.inf, dtype=torch.float64,
+                                     device=model.input_lower.device)
+        self.best_epoch = torch.zeros(s, dtype=torch.long, device=model.input_lower.device)
+        self.best_state: Optional[List[Tensor]] = None
+
+    # -- step 1: least squares -------------------------------------------------
+    def new_gram(self) -> GramAccumulator:
+        m = self.model
+        return GramAccumulator(m.n_systems, m.n_consequent_params, device=m.input_lower.device)
+
+    @torch.no_grad()
+    def accumulate(self, gram: GramAccumulator, x: Tensor, y: Tensor) -> None:
+        """Add one mini-batch ``x (B, D) | (B, S, D)``, ``y (B, S)`` to the Gram sums."""
+        gram.add(self.model.design_matrix_t(x), y)
+
+    @torch.no_grad()
+    def solve(self, gram: GramAccumulator) -> None:
+        """Install the least-squares consequents ``theta (S, R, P)`` from the sums."""
+        theta = self.solver(gram.ata, gram.aty)  # (S, R*P) float64
+        c = self.model.consequent.theta
+        c.copy_(theta.reshape(c.shape).to(c.dtype))
+
+    def solve_consequents(self, batches: Iterable[Batch]) -> None:
+        gram = self.new_gram()
+        for x, y in batches:
+            self.accumulate(gram, x, y)
+        gram.all_reduce_()
+        self.solve(gram)
+
+    def fused_epoch(self, batches: Iterable[Batch]) -> Tensor:
+        """Steps 1 and 2 with one forward pass: the firing strengths do not depend
+        on the consequents, so they are computed once (with their graph), feed the
+        Gram sums, and after the solve carry the output gradient back to the
+        premises.  Returns the training SSE ``(S,)`` after the least squares.
+        Memory holds the graph of all ``batches``; use the two-pass methods for
+        data that do not fit."""
+        m = self.model
+        gram = self.new_gram()
+        kept = []
+        for x, y in batches:
+            xt = m._transpose_input(x)  # (S, D, B)
+            wbar = m._firing(xt)  # (S, R, B), with graph
+            gram.add(m.consequent.design_matrix(wbar.detach(), xt), y)
+            kept.append((wbar, xt, y))
+        gram.all_reduce_()
+        self.solve(gram)
+        total = torch.zeros(m.n_systems, dtype=torch.float64, device=m.input_lower.device)
+        loss = None
+        for wbar, xt, y in kept:
+            err = m.consequent(wbar, xt).t() - y  # (B, S)
+            sse = (err * err).sum(0)  # (S,)
+            total += sse.detach().to(torch.float64)
+            loss = sse.sum() if loss is None else loss + sse.sum()
+        if loss is not None:
+            loss.backward()
+        return total
+
+    # -- step 2: gradient ---------------------------------------------------------
+    def zero_grad(self) -> None:
+        for p in self.model.premise_parameters():
+            p.grad = None
+
+    def backward_batch(self, x: Tensor, y: Tensor) -> Tensor:
+        """Accumulate ``d SSE / d premises`` for a mini-batch; returns its SSE ``(S,)``."""
+        err = self.model(x) - y  # (B, S)
+        sse = (err * err).sum(0)  # (S,)
+        sse.sum().backward()  # systems are independent: each gets its own gradient
+        return sse.detach()
+
+    @torch.no_grad()
+    def sse(self, batches: Iterable[Batch]) -> Tuple[Tensor, int]:
+        """Sum of squared errors ``(S,)`` and sample count over ``batches``."""
+        total = torch.zeros(self.model.n_systems, dtype=torch.float64,
+                            device=self.model.input_lower.device)
+        n = 0
+        for x, y in batches:
+            err = (self.model(x) - y).to(torch.float64)
+            total += (err * err).sum(0)
+            n += x.shape[0]
+        return total, n
+
+    # -- steps 3-4: bookkeeping and premise update ---------------------------
+    def _state(self) -> List[Tensor]:
+        return [p.detach().clone() for p in self.model.premise_parameters()] + \
+            [self.model.consequent.theta.detach().clone()]
+
+    @torch.no_grad()
+    def record(self, train_rmse: Tensor, val_rmse: Optional[Tensor]) -> None:
+        """Log the epoch's errors ``(S,)`` and keep each system's best parameters."""
+        epoch = len(self.train_rmse)
+        self.train_rmse.append(train_rmse.detach().to(torch.float64).cpu())
+        if val_rmse is not None:
+            self.val_rmse.append(val_rmse.detach().to(torch.float64).cpu())
+        self.step_sizes.append(self.optimizer.step_size.detach().to(torch.float64).cpu().clone())
+        score = (val_rmse if val_rmse is not None else train_rmse).to(self.best_error)
+        better = score < self.best_error  # (S,) strict: ties keep the earlier epoch
+        if self.best_state is None:
+            better = torch.ones_like(better)
+        if bool(better.any()):
+            current = self._state()
+            if self.best_state is None:
+                self.best_state = current
+            else:
+                for best, cur in zip(self.best_state, current):
+                    mask = better.view(-1, *([1] * (cur.dim() - 1)))
+                    best.copy_(torch.where(mask, cur, best))
+            self.best_error = torch.where(better, score, self.best_error)
+            self.best_epoch = torch.where(better, torch.full_like(self.best_epoch, epoch),
+                                          self.best_epoch)
+
+    def premise_step(self, train_rmse: Tensor) -> None:
+        self.optimizer.step(train_rmse)
+        self.model.project_()
+        self.zero_grad()
+
+    @torch.no_grad()
+    def finish(self, batches: Optional[Iterable[Batch]] = None) -> None:
+        """Install each system's best parameters (``restore="best"``) or, for
+        ``"last"``, re-solve the consequents for the final premises."""
+        if self.restore == "best" and self.best_state is not None:
+            params = self.model.premise_parameters() + [self.model.consequent.theta]
+            for p, best in zip(params, self.best_state):
+                p.copy_(best)
+        elif self.restore == "last" and batches is not None:
+            self.solve_consequents(batches)
+            self.best_epoch = torch.full_like(self.best_epoch, max(len(self.train_rmse) - 1, 0))
+
+    def history(self, seconds: float, has_val: bool) -> History:
+        if not self.train_rmse:
+            raise RuntimeError("no epoch was run: expected at least one epoch before history()")
+        restored = "last" if self.restore == "last" else ("val" if has_val else "train")
+        return History(
+            train_rmse=torch.stack(self.train_rmse),
+            val_rmse=torch.stack(self.val_rmse) if has_val and self.val_rmse else None,
+            step_size=torch.stack(self.step_sizes),
+            best_epoch=self.best_epoch.cpu().clone(),
+            restored=restored,
+            seconds=seconds,
+        )
+
+
+def _progress(total: int, enabled: Optional[bool]):
+    """A tqdm bar when stderr is a terminal (or when forced), else a no-op."""
+    show = sys.stderr.isatty() if enabled is None else enabled
+    if not show:
+        return None
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, desc="hybrid", unit="epoch", leave=False)
+
+
+def fit_hybrid(
+    model: ANFIS,
+    x,
+    y,
+    *,
+    epochs: int = 30,
+    optimizer: str | PremiseOptimizer = "adam",
+    lr: Optional[float] = None,
+    scaled: Optional[bool] = None,
+    x_val=None,
+    y_val=None,
+    batch_size: Optional[int] = 1024,
+    fused_limit: int = 50_000_000,
+    solver: str | LinearSolver = "cholesky",
+    ridge: float = 1e-10,
+    restore: str = "best",
+    error_goal: float = 0.0,
+    init: bool = True,
+    progress: Optional[bool] = None,
+) -> History:
+    """Train ``model`` in place by the hybrid rule and return its :class:`History`.
+
+    Args:
+        model: an :class:`ANFIS` bank of ``S`` systems with ``D`` inputs.
+        x: ``(N, D)`` shared input or ``(N, S, D)`` one input per system.
+        y: ``(N, S)`` targets (``(N,)`` when ``S == 1``).
+        epochs: hybrid epochs (MATLAB ``EpochNumber``).
+        optimizer: ``"adam"`` (default), ``"jang"`` or a :class:`PremiseOptimizer`.
+        lr: Adam learning rate (default 0.01) or Jang initial step (default 0.01).
+        scaled: optimise in range-scaled coordinates (default: Adam yes, Jang no,
+            which reproduces MATLAB's raw-unit steps).
+        x_val, y_val: optional validation (MATLAB checking) data, same layout.
+        batch_size: chunk size for streaming the Gram sums and the gradient (the
+            result equals the full-batch one: the premise step uses the gradient
+            summed over all chunks); ``None`` = all at once.  Chunks of about 1000
+            samples keep the working set in cache and run fastest on CPU.
+        fused_limit: when ``N * S * R`` is at most this, one forward pass per epoch
+            serves both the least squares and the gradient (the graph of all data
+            is held in memory); above it, two streamed passes.
+        solver: ``"cholesky"``, ``"eigh"`` or a :class:`LinearSolver`.
+        ridge: relative ridge for the built-in solvers.
+        restore: ``"best"`` (per system, best validation epoch, or best training
+            epoch without validation data) or ``"last"``.
+        error_goal: stop once every system's training RMSE is at or below it.
+        init: run MATLAB ``genfis`` grid initialisation on ``x`` first.
+        progress: show a progress bar (default: when stderr is a terminal).
+    """
+    p0 = model.consequent.theta
+    x = check_inputs(x, model, "x", dtype=p0.dtype, device=p0.device)
+    y = check_targets(y, x.shape[0], model.n_systems, "y", dtype=p0.dtype, device=p0.device)
+    has_val = x_val is not None or y_val is not None
+    if has_val:
+        if x_val is None or y_val is None:
+            raise ValueError("expected both x_val and y_val, got only one of them")
+        x_val = check_inputs(x_val, model, "x_val", dtype=p0.dtype, device=p0.device)
+        y_val = check_targets(y_val, x_val.shape[0], model.n_systems, "y_val",
+                              dtype=p0.dtype, device=p0.device)
+    if epochs < 1:
+        raise ValueError(f"expected epochs >= 1, got {epochs}")
+    if x.shape[0] < model.n_consequent_params:
+        warnings.warn(f"{x.shape[0]} samples for {model.n_consequent_params} consequent parameters "
+                      "per system: the least squares is under-determined and only the ridge "
+                      "makes it solvable", stacklevel=2)
+    if init:
+        model.init_from_data(x)
+
+    if isinstance(optimizer, str):
+        use_scaled = (optimizer == "adam") if scaled is None else scaled
+        params = model.premise_parameters()
+        span = (model.input_upper - model.input_lower).to(p0.dtype)  # (S, D)
+        scales = model.membership.scale_tensors(span)
+        kwargs = {"scaled": use_scaled} if optimizer == "jang" else {}
+        if optimizer == "adam" and not use_scaled:
+            scales = None
+        optimizer = make_premise_optimizer(optimizer, params, scales, lr=lr, **kwargs)
+    solver = make_solver(solver, ridge) if isinstance(solver, str) else solver
+    learner = HybridLearner(model, optimizer, solver, restore=restore)
+
+    def batches() -> Iterator[Batch]:
+        return iterate_batches(x, y, batch_size)
+
+    bar = _progress(epochs, progress)
+    start = time.perf_counter()
+    fused = x.shape[0] * model.n_systems * model.n_rules <= fused_limit
+    for _ in range(epochs):
+        learner.zero_grad()
+        if fused:
+            sse = learner.fused_epoch(batches())
+        else:
+            learner.solve_consequents(batches())
+            sse = torch.zeros(model.n_systems, dtype=torch.float64, device=p0.device)
+            for xb, yb in batches():
+                sse += learner.backward_batch(xb, yb).to(torch.float64)
+        train_rmse = (sse / x.shape[0]).sqrt()
+        val_rmse = None
+        if has_val:
+            vsse, nv = learner.sse(iterate_batches(x_val, y_val, batch_size))
+            val_rmse = (vsse / nv).sqrt()
+        learner.record(train_rmse, val_rmse)
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(train=f"{float(train_rmse.max()):.3g}")
+        if float(train_rmse.max()) <= error_goal:
+            break
+        learner.premise_step(train_rmse)
+    learner.finish(batches())
+    if bar is not None:
+        bar.close()
+    return learner.history(time.perf_counter() - start, has_val)

@@ -1,0 +1,120 @@
+"""Least squares for the consequents: streamed Gram sums and swappable solvers.
+
+For fixed premises the output of system ``s`` is linear in its consequents,
+``y = A_s theta_s``; the model hands the design matrix over transposed and
+batch-innermost, ``At: (S, R*P, B)``.  :class:`GramAccumulator`
+sums ``A^T A (S, RP, RP)``, ``A^T y (S, RP)`` and ``y^T y (S,)`` over any number of
+mini-batches (in float64 whatever the model dtype), so data of any size streams
+through and distributed ranks can all-reduce the sums; a solver then returns the
+ridge solution ``(A^T A + lambda I)^-1 A^T y`` per system.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import torch
+from torch import Tensor
+
+__all__ = ["GramAccumulator", "LinearSolver", "CholeskySolver", "EighSolver", "make_solver"]
+
+
+class GramAccumulator:
+    """Running normal-equation sums for ``S`` independent least-squares problems."""
+
+    def __init__(self, n_systems: int, n_params: int, device: torch.device | str | None = None,
+                 dtype: torch.dtype = torch.float64) -> None:
+        self.ata = torch.zeros(n_systems, n_params, n_params, dtype=dtype, device=device)
+        self.aty = torch.zeros(n_systems, n_params, dtype=dtype, device=device)
+        self.yty = torch.zeros(n_systems, dtype=dtype, device=device)
+        self.count = 0
+
+    def add(self, at: Tensor, y: Tensor) -> None:
+        """Add the rows of ``at: (S, RP, B)`` (transposed design matrix) with targets
+        ``y: (B, S)``."""
+        s, k = self.aty.shape
+        if at.dim() != 3 or at.shape[:2] != (s, k) or y.shape != (at.shape[2], s):
+            raise ValueError(f"expected at ({s}, {k}, B) and y (B, {s}), got {tuple(at.shape)} "
+                             f"and {tuple(y.shape)}")
+        at = at.to(self.ata.dtype)
+        yt = y.to(self.ata.dtype).t().unsqueeze(-1)  # (S, B, 1)
+        self.ata.baddbmm_(at, at.transpose(1, 2))  # (S, RP, RP)
+        self.aty.add_(torch.bmm(at, yt).squeeze(-1))  # (S, RP)
+        self.yty.add_((yt * yt).sum((1, 2)))
+        self.count += at.shape[2]
+
+    def all_reduce_(self) -> None:
+        """Sum the accumulators over a ``torch.distributed`` process group (no-op without one)."""
+        import torch.distributed as dist
+
+        if dist.is_available() and dist.is_initialized():
+            for t in (self.ata, self.aty, self.yty):
+                dist.all_reduce(t)
+            n = torch.tensor([self.count], dtype=torch.float64, device=self.ata.device)
+            dist.all_reduce(n)
+            self.count = int(n.item())
+
+
+class LinearSolver(Protocol):
+    """``solve(ata (S, K, K), aty (S, K)) -> theta (S, K)``."""
+
+    def __call__(self, ata: Tensor, aty: Tensor) -> Tensor: ...
+
+
+def _ridge(ata: Tensor, ridge: float) -> Tensor:
+    """``lambda`` per system, relative to the mean Gram diagonal: ``(S, 1, 1)``."""
+    scale = ata.diagonal(dim1=-2, dim2=-1).mean(-1).clamp_min(1e-300)  # (S,)
+    return (ridge * scale)[:, None, None]
+
+
+class CholeskySolver:
+    """Ridge normal equations by Cholesky; systems whose factorisation fails fall back
+    to :class:`EighSolver` (so a rank-deficient system still gets the minimum-norm answer).
+
+    ``ridge`` is relative to the mean diagonal of each system's Gram matrix.
+    """
+
+    def __init__(self, ridge: float = 1e-10) -> None:
+        if ridge < 0:
+            raise ValueError(f"expected ridge >= 0, got {ridge}")
+        self.ridge = ridge
+
+    def __call__(self, ata: Tensor, aty: Tensor) -> Tensor:
+        eye = torch.eye(ata.shape[-1], dtype=ata.dtype, device=ata.device)
+        reg = ata + _ridge(ata, self.ridge) * eye
+        chol, info = torch.linalg.cholesky_ex(reg)
+        theta = torch.cholesky_solve(aty.unsqueeze(-1), chol).squeeze(-1)  # (S, K)
+        bad = (info != 0) | ~torch.isfinite(theta).all(-1)
+        if bool(bad.any()):
+            theta[bad] = EighSolver(self.ridge)(ata[bad], aty[bad])
+        return theta
+
+
+class EighSolver:
+    """Pseudo-inverse of the (ridge) Gram matrix by eigendecomposition.
+
+    Eigenvalues below ``rcond * max`` are dropped: the minimum-norm least-squares
+    solution for rank-deficient problems.
+    """
+
+    def __init__(self, ridge: float = 0.0, rcond: float = 1e-13) -> None:
+        self.ridge = ridge
+        self.rcond = rcond
+
+    def __call__(self, ata: Tensor, aty: Tensor) -> Tensor:
+        eye = torch.eye(ata.shape[-1], dtype=ata.dtype, device=ata.device)
+        evals, evecs = torch.linalg.eigh(ata + _ridge(ata, self.ridge) * eye)  # (S, K), (S, K, K)
+        keep = evals > self.rcond * evals.amax(-1, keepdim=True).clamp_min(1e-300)
+        inv = torch.where(keep, 1.0 / torch.where(keep, evals, torch.ones_like(evals)),
+                          torch.zeros_like(evals))
+        proj = (evecs.transpose(-1, -2) @ aty.unsqueeze(-1)).squeeze(-1)  # (S, K)
+        return (evecs @ (inv * proj).unsqueeze(-1)).squeeze(-1)
+
+
+def make_solver(name: str, ridge: float = 1e-10) -> LinearSolver:
+    """``"cholesky"`` (default, fast) or ``"eigh"`` (pseudo-inverse)."""
+    if name == "cholesky":
+        return CholeskySolver(ridge)
+    if name == "eigh":
+        return EighSolver(ridge)
+    raise ValueError(f"expected solver 'cholesky' or 'eigh', got {name!r}")
