@@ -230,7 +230,7 @@ class _Parser:
             t = t.strip()
             if t and not t.startswith("%"):
                 lines.append(_Line(no, t))
-        end_line = len(raw) + (0 if text.endswith(("\n", "\r")) else 1)
+        end_line = (len(raw) - 1 if raw[-1] == "" else len(raw)) + 1  # the line after the last
 
         # Split into sections.
         sections: List[Tuple[str, int, _Line, List[_Line]]] = []  # (kind, number, header, body)
