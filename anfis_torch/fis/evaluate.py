@@ -148,7 +148,7 @@ def evalfis(fis: Union[FisSystem, PathLike], x, *, out_of_range: str = "warn") -
         outside = (xa[:, d] < var.range[0]) | (xa[:, d] > var.range[1])
         if outside.any() and out_of_range != "ignore":
             msg = (f"input {d + 1} ({var.name!r}) expects values in [{var.range[0]!r}, "
-                   f"{var.range[1]!r}], got {xa[outside, d][0]!r}")
+                   f"{var.range[1]!r}], got {float(xa[outside, d][0])!r}")
             if out_of_range == "error":
                 raise ValueError(msg)
             warnings.warn(msg, FisRangeWarning, stacklevel=2)
