@@ -88,7 +88,10 @@ def to_fis(model: ANFIS, system: int = 0, *, name: str = "anfis",
     for d in range(D):
         mfs = tuple(FisMF(f"in{d + 1}mf{m + 1}", mf_type, tuple(float(v) for v in params[d, m]))
                     for m in range(M))
-        inputs.append(FisVariable(names[d], (float(lo[d]), float(hi[d])), mfs))
+        lo_d, hi_d = float(lo[d]), float(hi[d])
+        if hi_d <= lo_d:  # MATLAB needs min < max: widen a degenerate range by one ulp each way
+            lo_d, hi_d = math.nextafter(min(lo_d, hi_d), -math.inf), math.nextafter(max(lo_d, hi_d), math.inf)
+        inputs.append(FisVariable(names[d], (lo_d, hi_d), mfs))
     if output_range is None:
         bound = output_bound(theta, lo, hi)
         bound = bound if bound > 0 and math.isfinite(bound) else 1.0

@@ -128,8 +128,9 @@ def evalfis(fis: Union[FisSystem, PathLike], x, *, out_of_range: str = "warn") -
     if fis.and_method not in _AND:
         raise FisUnsupportedError(f"expected AndMethod 'prod' or 'min', got {fis.and_method!r}",
                                   fis.key_lines.get("AndMethod"), src)
-    if fis.or_method not in _OR:
-        raise FisUnsupportedError(f"expected OrMethod 'max' or 'probor', got {fis.or_method!r}",
+    if fis.or_method not in _OR and any(r.connection == 2 for r in fis.rules):
+        raise FisUnsupportedError(f"expected OrMethod 'max' or 'probor' (the file has OR rules), "
+                                  f"got {fis.or_method!r}",
                                   fis.key_lines.get("OrMethod"), src)
     if fis.defuzz_method not in ("wtaver", "wtsum"):
         raise FisUnsupportedError(f"expected DefuzzMethod 'wtaver' or 'wtsum', got "

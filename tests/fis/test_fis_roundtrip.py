@@ -224,3 +224,11 @@ def test_from_fis_refuses_parameters_the_model_would_change():
     flipped = replace(fis, inputs=(replace(fis.inputs[0], mfs=(neg,) + fis.inputs[0].mfs[1:]),))
     m2 = from_fis(flipped)
     assert torch.equal(m2.membership.stacked(), model.membership.stacked())
+
+
+def test_degenerate_range_is_widened_for_matlab():
+    model, _ = trained_like(1, 2, 2, "gbell", 1, seed=2)
+    model.set_ranges_(torch.tensor([[0.5, -1.0]], dtype=torch.float64),
+                      torch.tensor([[0.5, 1.0]], dtype=torch.float64))
+    lo, hi = to_fis(model).inputs[0].range
+    assert lo < 0.5 < hi and hi - lo < 1e-15
