@@ -16,10 +16,17 @@ from .hand import (
     AllegroHand,
 )
 from .ik import IKResult, IKSettings, dls_ik_tensor, solve_ik
+from .planner import AXES, AnalyticalPlanner, PlannerSettings, Rollout, StepResult, StopReason
 from .kinematics import FingerParams, extract_finger_params, fk_jacobian_tensor, fk_numpy, fk_pose_tensor, fk_tensor
 
 __all__ = [
     "ALL_FINGERS",
+    "AXES",
+    "AnalyticalPlanner",
+    "PlannerSettings",
+    "Rollout",
+    "StepResult",
+    "StopReason",
     "AllegroHand",
     "FINGERS",
     "FINGER_JOINTS",

@@ -70,8 +70,12 @@ class PlannerSettings:
         pivot: ``"centroid"`` of the three tips or ``"thumb"`` tip.
         ik_tol: IK residual accepted (m).
         joint_margin: smallest distance of a joint to its limits (rad).
-        friction_mu: friction coefficient; the cone half-angle is atan(mu).
-        pad_axis: unit pad normal in the tip frame (x palmar, z out of the fingertip).
+        friction_mu: friction coefficient of the fingertip; the cone half-angle is atan(mu).
+            The proxy compares each finger's squeeze direction (toward the grasp
+            centroid) with its pad normal; 2.5 (68 deg) for rubber-covered sphere tips.
+        pad_axis: pad normal in the tip frame (x palmar, z out of the fingertip); the
+            default points 45 deg between the two, at the middle of the usable cap of
+            the tip sphere (a contact behind it would be on the nail side or the link).
         min_area_ratio: smallest grasp-triangle area relative to the initial grasp.
         tip_clearance: extra distance between two tip spheres (m).
         palm_box: (centre (3,), half extents (3,)) of the palm collision box (m).
@@ -83,8 +87,8 @@ class PlannerSettings:
     pivot: str = "centroid"
     ik_tol: float = 1e-4
     joint_margin: float = 0.02
-    friction_mu: float = 1.0
-    pad_axis: tuple[float, float, float] = (1.0, 0.0, 0.0)
+    friction_mu: float = 2.5
+    pad_axis: tuple[float, float, float] = (0.7071067811865476, 0.0, 0.7071067811865476)
     min_area_ratio: float = 0.3
     tip_clearance: float = 0.002
     palm_box: tuple[tuple[float, float, float], tuple[float, float, float]] = (

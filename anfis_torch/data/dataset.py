@@ -1,0 +1,322 @@
+"""The rotation data set: samples, the per-sequence table, atomic .npz IO, CSV export, splits.
+
+A sample is one accepted planner step: object, sequence, axis (0, 1, 2 for X, Y,
+Z), sense (+1 / -1), step k, angle theta_k (deg, of P_k relative to the initial
+grasp), P_k (F, 3), P_k+1 (F, 3), Q_k (F, J), Q_k+1 (F, J). Each sequence (one
+initial grasp of one object, one axis) has two runs, forward (sense +1) and
+backward (sense -1), both starting at the initial grasp.
+
+Shapes: N samples, S sequences, F fingers, J joints.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import zipfile
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+
+import numpy as np
+
+from ..robot.hand import FINGERS
+from ..robot.planner import AXES, StopReason
+
+__all__ = [
+    "SCHEMA",
+    "SCHEMA_VERSION",
+    "Dataset",
+    "DatasetFormatError",
+    "InitialGrasps",
+    "SENSES",
+    "load_dataset",
+    "split_leave_one_object_out",
+]
+
+SCHEMA = "anfis-torch/allegro-rotations"
+SCHEMA_VERSION = 1
+#: Run order along the last axis of the per-sequence arrays.
+SENSES: tuple[int, int] = (1, -1)
+N_F, N_J = len(FINGERS), 4
+
+_SAMPLE_INT = ("object", "sequence", "axis", "sense", "step")
+_SAMPLE_FLOAT = {"angle": (), "p_k": (N_F, 3), "p_next": (N_F, 3), "q_k": (N_F, N_J), "q_next": (N_F, N_J)}
+_SEQ = {
+    "seq_object": ((), np.int64),
+    "seq_axis": ((), np.int64),
+    "seq_p0": ((N_F, 3), np.float64),
+    "seq_q0": ((N_F, N_J), np.float64),
+    "seq_centre": ((3,), np.float64),
+    "seq_rot": ((3, 3), np.float64),
+    "seq_steps": ((2,), np.int64),
+    "seq_reason": ((2,), np.int64),
+}
+
+
+class DatasetFormatError(ValueError):
+    """A file is not a readable data set of this schema."""
+
+
+@dataclass(frozen=True)
+class InitialGrasps:
+    """Initial grasps of the sequences of one object.
+
+    Attributes:
+        sequence: (S,) sequence ids; axis: (S,) axis index; p0: (S, F, 3) tips; q0: (S, F, J) joints;
+        steps: (S, 2) accepted steps of the forward / backward run; reason: (S, 2) StopReason codes.
+    """
+
+    sequence: np.ndarray
+    axis: np.ndarray
+    p0: np.ndarray
+    q0: np.ndarray
+    steps: np.ndarray
+    reason: np.ndarray
+
+
+@dataclass
+class Dataset:
+    """Samples (N rows) plus the per-sequence table (S rows) and metadata.
+
+    Attributes:
+        object, sequence, axis, sense, step: (N,) int64.
+        angle: (N,) float64 theta_k in degrees.
+        p_k, p_next: (N, F, 3) tip positions (m, palm frame); q_k, q_next: (N, F, J) joints (rad).
+        object_names: names indexed by ``object``.
+        seq_object, seq_axis: (S,) int64; seq_p0: (S, F, 3); seq_q0: (S, F, J);
+        seq_centre: (S, 3) object centre; seq_rot: (S, 3, 3) object orientation;
+        seq_steps, seq_reason: (S, 2) accepted steps and StopReason per run (sense +1, -1).
+        metadata: JSON-serialisable dict (settings, seed, versions, counts, cleaning).
+    """
+
+    object: np.ndarray
+    sequence: np.ndarray
+    axis: np.ndarray
+    sense: np.ndarray
+    step: np.ndarray
+    angle: np.ndarray
+    p_k: np.ndarray
+    p_next: np.ndarray
+    q_k: np.ndarray
+    q_next: np.ndarray
+    object_names: tuple[str, ...]
+    seq_object: np.ndarray
+    seq_axis: np.ndarray
+    seq_p0: np.ndarray
+    seq_q0: np.ndarray
+    seq_centre: np.ndarray
+    seq_rot: np.ndarray
+    seq_steps: np.ndarray
+    seq_reason: np.ndarray
+    metadata: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.object_names = tuple(self.object_names)
+        n = len(self.object)
+        for name in _SAMPLE_INT:
+            arr = np.asarray(getattr(self, name))
+            if arr.shape != (n,) or not np.issubdtype(arr.dtype, np.integer):
+                raise ValueError(f"expected {name} as ({n},) integers, got {arr.shape} {arr.dtype}")
+            setattr(self, name, arr.astype(np.int64, copy=False))
+        for name, tail in _SAMPLE_FLOAT.items():
+            arr = np.asarray(getattr(self, name), dtype=np.float64)
+            if arr.shape != (n, *tail):
+                raise ValueError(f"expected {name} of shape {(n, *tail)}, got {arr.shape}")
+            setattr(self, name, arr)
+        s = len(self.seq_object)
+        for name, (tail, dtype) in _SEQ.items():
+            arr = np.asarray(getattr(self, name))
+            if arr.shape != (s, *tail):
+                raise ValueError(f"expected {name} of shape {(s, *tail)}, got {arr.shape}")
+            setattr(self, name, arr.astype(dtype, copy=False))
+        if n and (self.object.min() < 0 or self.object.max() >= len(self.object_names)):
+            raise ValueError(f"expected object ids in [0, {len(self.object_names)}), got {self.object.min()}..{self.object.max()}")
+
+    # ------------------------------------------------------------------ basics
+    def __len__(self) -> int:
+        return len(self.object)
+
+    @property
+    def n_sequences(self) -> int:
+        return len(self.seq_object)
+
+    def object_id(self, obj: str | int) -> int:
+        """Object index from a name or an index (checked)."""
+        if isinstance(obj, str):
+            if obj not in self.object_names:
+                raise KeyError(f"expected an object in {self.object_names}, got {obj!r}")
+            return self.object_names.index(obj)
+        if not 0 <= int(obj) < len(self.object_names):
+            raise KeyError(f"expected an object index in [0, {len(self.object_names)}), got {obj}")
+        return int(obj)
+
+    def subset(self, rows: np.ndarray) -> "Dataset":
+        """Samples selected by a boolean mask or an index array (the sequence table is kept whole)."""
+        kw = {name: getattr(self, name)[rows] for name in (*_SAMPLE_INT, *_SAMPLE_FLOAT)}
+        return replace(self, **kw, metadata=dict(self.metadata))
+
+    def runs(self) -> list[np.ndarray]:
+        """Row indices of every run (sequence, sense), each in step order."""
+        key = self.sequence * 2 + (self.sense < 0)
+        order = np.lexsort((self.step, key))
+        bounds = np.flatnonzero(np.diff(key[order])) + 1
+        return [r for r in np.split(order, bounds) if len(r)]
+
+    def initial_grasps(self, obj: str | int) -> InitialGrasps:
+        """Initial grasps of every sequence of one object (also of runs with no accepted step)."""
+        oid = self.object_id(obj)
+        sel = np.flatnonzero(self.seq_object == oid)
+        return InitialGrasps(
+            sequence=sel, axis=self.seq_axis[sel], p0=self.seq_p0[sel], q0=self.seq_q0[sel],
+            steps=self.seq_steps[sel], reason=self.seq_reason[sel],
+        )  # fmt: skip
+
+    def counts(self) -> dict:
+        """Sample counts per object, axis and sense, and each run's stop reason."""
+        out: dict = {"total": int(len(self)), "per_object": {}, "per_axis": {}, "runs": []}
+        for oid, name in enumerate(self.object_names):
+            out["per_object"][name] = int((self.object == oid).sum())
+        for a, name in enumerate(AXES):
+            out["per_axis"][name] = int((self.axis == a).sum())
+        step_deg = float(self.metadata.get("settings", {}).get("planner", {}).get("step_deg", 0.5))
+        for s in range(self.n_sequences):
+            for i, sense in enumerate(SENSES):
+                out["runs"].append(
+                    {
+                        "sequence": s,
+                        "object": self.object_names[self.seq_object[s]],
+                        "axis": AXES[self.seq_axis[s]],
+                        "sense": sense,
+                        "samples": int(((self.sequence == s) & (self.sense == sense)).sum()),
+                        "steps": int(self.seq_steps[s, i]),
+                        "angle_deg": float(self.seq_steps[s, i] * step_deg),
+                        "stop_reason": StopReason(int(self.seq_reason[s, i])).label,
+                    }
+                )
+        return out
+
+    def rotation_table(self) -> str:
+        """Markdown table of the rotation reached (deg, max and mean over sequences) per object, axis, sense."""
+        step_deg = float(self.metadata.get("settings", {}).get("planner", {}).get("step_deg", 0.5))
+        cols = [(a, i) for a in range(3) for i in range(2)]
+        head = "| object | " + " | ".join(f"{AXES[a].upper()}{'+' if SENSES[i] > 0 else '-'} max / mean" for a, i in cols) + " |"
+        lines = [head, "|---" * (len(cols) + 1) + "|"]
+        for oid, name in enumerate(self.object_names):
+            cells = []
+            for a, i in cols:
+                sel = (self.seq_object == oid) & (self.seq_axis == a)
+                ang = self.seq_steps[sel, i] * step_deg
+                cells.append(f"{ang.max():.1f} / {ang.mean():.1f}" if len(ang) else "-")
+            lines.append(f"| {name} | " + " | ".join(cells) + " |")
+        return "\n".join(lines) + "\n"
+
+    # ------------------------------------------------------------------ IO
+    def save(self, path: str | Path) -> Path:
+        """Write ``path`` (.npz, metadata embedded) and ``path`` with suffix .json, each atomically."""
+        path = Path(path)
+        if path.suffix != ".npz":
+            raise ValueError(f"expected a .npz path, got {path}")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        meta = dict(self.metadata)
+        meta["schema"] = SCHEMA
+        meta["schema_version"] = SCHEMA_VERSION
+        meta["object_names"] = list(self.object_names)
+        arrays = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in ("object_names", "metadata")}
+        arrays["__schema__"] = np.array(f"{SCHEMA}@{SCHEMA_VERSION}")
+        arrays["__meta__"] = np.array(json.dumps(meta, sort_keys=True))
+
+        def write_npz(f):
+            np.savez_compressed(f, **arrays)
+
+        _atomic_write(path, write_npz)
+        _atomic_write(path.with_suffix(".json"), lambda f: f.write(json.dumps(meta, indent=2, sort_keys=True).encode()))
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path) -> "Dataset":
+        """Read a file written by :meth:`save`, checking the schema.
+
+        Raises:
+            FileNotFoundError: no such file.
+            DatasetFormatError: truncated, foreign or inconsistent file.
+        """
+        path = Path(path)
+        if not path.is_file():
+            raise FileNotFoundError(f"expected a data set file at {path}, found none")
+        try:
+            with np.load(path, allow_pickle=False) as npz:
+                data = {k: npz[k] for k in npz.files}
+        except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError) as exc:
+            raise DatasetFormatError(
+                f"{path}: expected an anfis-torch data set (.npz), got an unreadable file "
+                f"(truncated or not an npz: {exc})"
+            ) from exc
+        tag = str(data.get("__schema__", ""))
+        if tag != f"{SCHEMA}@{SCHEMA_VERSION}":
+            raise DatasetFormatError(f"{path}: expected schema {SCHEMA}@{SCHEMA_VERSION}, got {tag or 'no schema tag'}")
+        names = [f.name for f in fields(cls) if f.name not in ("object_names", "metadata")]
+        missing = sorted(set(names) - set(data))
+        if missing:
+            raise DatasetFormatError(f"{path}: expected arrays {names}, missing {missing}")
+        try:
+            meta = json.loads(str(data["__meta__"]))
+            return cls(**{k: data[k] for k in names}, object_names=tuple(meta["object_names"]), metadata=meta)
+        except (KeyError, json.JSONDecodeError, ValueError) as exc:
+            raise DatasetFormatError(f"{path}: inconsistent data set: {exc}") from exc
+
+    def csv_columns(self) -> list[str]:
+        cols = ["object_id", "object", "sequence", "axis", "sense", "step", "angle_deg"]
+        for name, comps in (("p_k", "xyz"), ("p_next", "xyz"), ("q_k", "1234"), ("q_next", "1234")):
+            pre = "q" if name.startswith("q") else ""
+            cols += [f"{name}_{f}_{pre}{c}" for f in FINGERS for c in comps]
+        return cols
+
+    def to_csv(self, path: str | Path) -> Path:
+        """One row per sample with a header (metres, radians, degrees), written atomically."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        num = np.concatenate(
+            [self.p_k.reshape(len(self), -1), self.p_next.reshape(len(self), -1),
+             self.q_k.reshape(len(self), -1), self.q_next.reshape(len(self), -1)], 1,
+        )  # fmt: skip  (N, 42)
+        lines = [",".join(self.csv_columns())]
+        for i in range(len(self)):
+            head = (
+                f"{self.object[i]},{self.object_names[self.object[i]]},{self.sequence[i]},{AXES[self.axis[i]]},"
+                f"{self.sense[i]},{self.step[i]},{self.angle[i]:.4f}"
+            )
+            lines.append(head + "," + ",".join(f"{v:.10g}" for v in num[i]))
+        text = "\n".join(lines) + "\n"
+        _atomic_write(path, lambda f: f.write(text.encode()))
+        return path
+
+
+def load_dataset(path: str | Path) -> Dataset:
+    """Shorthand for :meth:`Dataset.load`."""
+    return Dataset.load(path)
+
+
+def split_leave_one_object_out(dataset: Dataset, test_object: str | int) -> tuple[Dataset, Dataset]:
+    """(train, test): the test set holds every sample of ``test_object``, the train set the others."""
+    oid = dataset.object_id(test_object)
+    mask = dataset.object == oid
+    train, test = dataset.subset(~mask), dataset.subset(mask)
+    for part, role in ((train, "train"), (test, "test")):
+        part.metadata["split"] = {"kind": "leave_one_object_out", "test_object": dataset.object_names[oid], "role": role}
+    return train, test
+
+
+def _atomic_write(path: Path, write) -> None:
+    """Write through a temporary file in the same folder, then ``os.replace`` it over ``path``."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise

@@ -1,0 +1,62 @@
+"""Generate the rotation data set, clean it and write it.
+
+    python -m anfis_torch.data.generate --out data/allegro_rotations.npz [--seed 0] [--csv]
+
+Runs :func:`anfis_torch.data.generate_dataset` (4 objects x 15 sequences x 2
+runs), replaces box-whisker outliers by interpolation within their run
+(``--clean none`` keeps the raw samples), writes the .npz, the .json metadata
+beside it and optionally the .csv, and prints counts, stop reasons, timings and
+the table of rotation reached.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import torch
+
+from ..robot import PlannerSettings
+from .clean import clean_outliers
+from .generator import GeneratorSettings, generate_dataset
+
+__all__ = ["main"]
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m anfis_torch.data.generate", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--out", type=Path, default=Path("data/allegro_rotations.npz"), help="output .npz (a .json beside it)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--pivot", choices=("centroid", "thumb"), default="centroid")
+    ap.add_argument("--clean", choices=("dataset", "run", "none"), default="dataset", help="outlier-quartile scope")
+    ap.add_argument("--csv", action="store_true", help="also write the .csv export")
+    ap.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's choice)")
+    args = ap.parse_args(argv)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    settings = GeneratorSettings(planner=PlannerSettings(pivot=args.pivot))
+    ds = generate_dataset(settings, seed=args.seed, progress=True)
+    raw_counts = ds.metadata["counts"]
+    if args.clean != "none":
+        ds, report = clean_outliers(ds, k=1.5, scope=args.clean)
+        print(report.summary())
+    path = ds.save(args.out)
+    print(f"wrote {path} and {path.with_suffix('.json')}")
+    if args.csv:
+        print(f"wrote {ds.to_csv(path.with_suffix('.csv'))}")
+    t = ds.metadata["timing_s"]
+    print(f"{raw_counts['total']} samples, {ds.n_sequences} sequences x 2 runs; "
+          f"grasps {t['grasps']:.2f} s, rollout {t['rollout']:.2f} s, total {t['total']:.2f} s")
+    print("samples per object:", json.dumps(raw_counts["per_object"]), " per axis:", json.dumps(raw_counts["per_axis"]))
+    reasons: dict[str, int] = {}
+    for r in raw_counts["runs"]:
+        reasons[r["stop_reason"]] = reasons.get(r["stop_reason"], 0) + 1
+    print("stop reasons over runs:", json.dumps(reasons))
+    print(ds.rotation_table(), end="")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,153 @@
+"""Generate the rotation data set with the analytical planner (command line: ``generate.py``).
+
+For each object: 5 varied initial tripod grasps per axis (X, Y, Z), each rotated
+forward (sense +1) and backward (sense -1) from the initial grasp until theta_max
+of the axis or a failed check. All 4 x 15 x 2 = 120 runs go through the planner
+as one batch.
+
+Shapes: N samples, B runs, T steps, F fingers, J joints.
+"""
+
+from __future__ import annotations
+
+import importlib.metadata
+import platform
+import time
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+import torch
+
+from ..robot import AllegroHand, AnalyticalPlanner, PlannerSettings
+from ..robot.planner import AXES, StopReason
+from .dataset import SENSES, Dataset
+from .objects import DEFAULT_OBJECTS, GraspSamplerSettings, ObjectSpec, sample_grasps
+
+__all__ = ["GeneratorSettings", "generate_dataset"]
+
+
+@dataclass(frozen=True)
+class GeneratorSettings:
+    """What to generate.
+
+    Attributes:
+        objects: the grasped objects.
+        sequences_per_axis: initial grasps per object and axis (paper: 5).
+        planner: planner settings (step, theta_max, pivot, checks, IK).
+        grasps: variation of the initial grasps.
+    """
+
+    objects: tuple[ObjectSpec, ...] = DEFAULT_OBJECTS
+    sequences_per_axis: int = 5
+    planner: PlannerSettings = field(default_factory=PlannerSettings)
+    grasps: GraspSamplerSettings = field(default_factory=GraspSamplerSettings)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def _versions() -> dict:
+    out = {"python": platform.python_version(), "torch": torch.__version__, "numpy": np.__version__}
+    for dist in ("pytorch_kinematics", "anfis-torch"):
+        try:
+            out[dist] = importlib.metadata.version(dist)
+        except importlib.metadata.PackageNotFoundError:
+            out[dist] = None
+    return out
+
+
+def generate_dataset(
+    settings: GeneratorSettings | None = None,
+    seed: int = 0,
+    hand: AllegroHand | None = None,
+    progress: bool = False,
+) -> Dataset:
+    """Run the analytical planner over every object, axis, initial grasp and sense.
+
+    Deterministic for a seed (torch CPU generator per object; float64).
+
+    Args:
+        settings: what to generate (default ``GeneratorSettings()``: 4 objects x 15 sequences x 2 senses).
+        seed: seed of the grasp sampling.
+        hand: hand model (default ``AllegroHand()``).
+        progress: tqdm bars on a tty.
+
+    Returns:
+        The raw (uncleaned) Dataset; ``metadata`` holds settings, seed, versions, counts and timings.
+
+    Raises:
+        RuntimeError: no feasible initial grasp among the candidates of some sequence.
+    """
+    settings = settings or GeneratorSettings()
+    hand = hand or AllegroHand()
+    planner = AnalyticalPlanner(hand, settings.planner)
+    t0 = time.perf_counter()
+    spa = settings.sequences_per_axis
+    p0, q0, centre, rot, seq_object, seq_axis = [], [], [], [], [], []
+    for oid, spec in enumerate(settings.objects):
+        gen = torch.Generator().manual_seed(int(seed) * 1_000_003 + oid)
+        g = sample_grasps(hand, planner, spec, 3 * spa, gen, settings.grasps)
+        if not bool(g.found.all()):
+            bad = (~g.found).nonzero()[:, 0].tolist()
+            raise RuntimeError(
+                f"expected a feasible initial grasp for every sequence of {spec.name!r}, "
+                f"got none among {settings.grasps.candidates} candidates for grasps {bad}; raise candidates"
+            )
+        p0.append(g.p), q0.append(g.q), centre.append(g.centre), rot.append(g.rot)
+        seq_object += [oid] * (3 * spa)
+        seq_axis += [a for a in range(3) for _ in range(spa)]
+    t_grasps = time.perf_counter() - t0
+    p0_s, q0_s = torch.cat(p0), torch.cat(q0)  # (S, F, 3), (S, F, J)
+    n_seq = p0_s.shape[0]
+    axis_s = torch.tensor(seq_axis)
+    # runs in (sequence, sense) order: B = 2 S
+    p_b = p0_s.repeat_interleave(2, 0)
+    q_b = q0_s.repeat_interleave(2, 0)
+    axis_b = axis_s.repeat_interleave(2)
+    sense_b = torch.tensor(SENSES).repeat(n_seq)
+    t1 = time.perf_counter()
+    roll = planner.rollout(p_b, q_b, axis_b, sense_b, progress=progress)
+    t_rollout = time.perf_counter() - t1
+    n_steps = roll.n_steps  # (B,)
+    t_len = roll.p.shape[1] - 1
+    k = torch.arange(t_len)
+    mask = k[None] < n_steps[:, None]  # (B, T)
+    b_idx = torch.arange(len(n_steps))[:, None].expand(-1, t_len)[mask]  # (N,)
+    step = k[None].expand(len(n_steps), -1)[mask]  # (N,)
+    seq = b_idx // 2
+    ds = Dataset(
+        object=torch.tensor(seq_object)[seq].numpy(),
+        sequence=seq.numpy(),
+        axis=axis_b[b_idx].numpy(),
+        sense=sense_b[b_idx].numpy(),
+        step=step.numpy(),
+        angle=(sense_b[b_idx] * step).double().numpy() * settings.planner.step_deg,
+        p_k=roll.p[:, :-1][mask].numpy(),
+        p_next=roll.p[:, 1:][mask].numpy(),
+        q_k=roll.q[:, :-1][mask].numpy(),
+        q_next=roll.q[:, 1:][mask].numpy(),
+        object_names=tuple(o.name for o in settings.objects),
+        seq_object=np.asarray(seq_object),
+        seq_axis=np.asarray(seq_axis),
+        seq_p0=p0_s.numpy(),
+        seq_q0=q0_s.numpy(),
+        seq_centre=torch.cat(centre).numpy(),
+        seq_rot=torch.cat(rot).numpy(),
+        seq_steps=n_steps.view(n_seq, 2).numpy(),
+        seq_reason=roll.reason.view(n_seq, 2).numpy(),
+    )
+    iterations = int(n_steps.sum()) + int((roll.reason != StopReason.MAX_ANGLE).sum())  # accepted + refused steps
+    ds.metadata.update(
+        {
+            "generator": "anfis_torch.data.generate",
+            "settings": settings.to_dict(),
+            "seed": int(seed),
+            "versions": _versions(),
+            "frame": "palm_link of urdf/allegro_hand_right (right hand), metres and radians; angle in degrees",
+            "fingers": {"f1": "index", "f2": "thumb", "f3": "middle"},
+            "timing_s": {"grasps": t_grasps, "rollout": t_rollout, "total": time.perf_counter() - t0},
+            "planner_iterations": iterations,
+        }
+    )
+    ds.metadata["counts"] = ds.counts()
+    return ds

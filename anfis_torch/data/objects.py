@@ -1,0 +1,221 @@
+"""Grasped objects: simple shapes with a pose, and the tripod-grasp generator.
+
+Each object is a sphere, cylinder, box or ellipsoid with a nominal pose in the
+palm frame. :func:`sample_grasps` draws varied tripod grasps (object pose
+jittered, contact directions varied): the index (f1) and middle (f3) contacts on
+the +z side of the object, the thumb (f2) opposing them on the -z side. Each
+contact is the surface point hit by a ray from the object centre; the tip-sphere
+centre sits one fingertip radius outside it along the surface normal, and the
+initial joints come from the hand's IK (cold start from the rest posture, so
+they are the same function of the tips as in every later step).
+
+Shapes: B batch of grasps, F fingers, J joints.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import torch
+
+from ..robot import TIP_RADIUS, AllegroHand, AnalyticalPlanner
+from ..robot.planner import StopReason, grasp_area
+
+__all__ = ["DEFAULT_OBJECTS", "GraspSamplerSettings", "Grasps", "ObjectSpec", "rpy_matrix", "sample_grasps", "surface_point"]
+
+SHAPES = ("sphere", "cylinder", "box", "ellipsoid")
+
+
+@dataclass(frozen=True)
+class ObjectSpec:
+    """A grasped object.
+
+    Attributes:
+        name: label in the data set.
+        shape: one of ``sphere`` (size = (r,)), ``cylinder`` (size = (r, half length) along local z),
+            ``box`` (size = half extents), ``ellipsoid`` (size = semi-axes).
+        size: shape parameters in metres.
+        centre: nominal centre in the palm frame (m).
+        rpy: nominal orientation, roll-pitch-yaw in degrees (local -> palm).
+    """
+
+    name: str
+    shape: str
+    size: tuple[float, ...]
+    centre: tuple[float, float, float]
+    rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        n = {"sphere": 1, "cylinder": 2, "box": 3, "ellipsoid": 3}.get(self.shape)
+        if n is None:
+            raise ValueError(f"expected shape in {SHAPES}, got {self.shape!r}")
+        if len(self.size) != n or min(self.size) <= 0:
+            raise ValueError(f"expected {n} positive size values for a {self.shape}, got {self.size}")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+#: The four objects of the data set (shape, size and pose differ, so the grasps differ).
+DEFAULT_OBJECTS: tuple[ObjectSpec, ...] = (
+    ObjectSpec("sphere", "sphere", (0.030,), (0.100, 0.020, 0.020)),
+    ObjectSpec("cylinder", "cylinder", (0.024, 0.045), (0.098, 0.020, 0.022), (90.0, 0.0, 0.0)),
+    ObjectSpec("box", "box", (0.022, 0.035, 0.026), (0.098, 0.020, 0.018), (0.0, 0.0, 10.0)),
+    ObjectSpec("egg", "ellipsoid", (0.020, 0.032, 0.022), (0.095, 0.020, 0.018), (0.0, 0.0, 0.0)),
+)
+
+
+def rpy_matrix(rpy: torch.Tensor) -> torch.Tensor:
+    """Roll-pitch-yaw (rad) to rotation matrices, R = Rz(y) Ry(p) Rx(r): (B, 3) -> (B, 3, 3)."""
+    r, p, y = rpy.unbind(-1)
+    cr, sr, cp, sp, cy, sy = r.cos(), r.sin(), p.cos(), p.sin(), y.cos(), y.sin()
+    row0 = torch.stack([cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], -1)
+    row1 = torch.stack([sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], -1)
+    row2 = torch.stack([-sp, cp * sr, cp * cr], -1)
+    return torch.stack([row0, row1, row2], -2)
+
+
+def surface_point(spec: ObjectSpec, direction: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Ray from the object centre to its surface, in the object frame.
+
+    Args:
+        spec: the object.
+        direction: (B, F, 3) unit directions in the object frame.
+
+    Returns:
+        point: (B, F, 3) surface points, normal: (B, F, 3) outward unit normals (object frame).
+    """
+    d = direction
+    size = torch.tensor(spec.size, dtype=d.dtype, device=d.device)
+    big = torch.finfo(d.dtype).max
+    if spec.shape == "sphere":
+        return size[0] * d, d
+    if spec.shape == "ellipsoid":
+        t = 1.0 / ((d / size) ** 2).sum(-1, keepdim=True).sqrt()  # (B, F, 1)
+        x = t * d
+        n = x / size**2
+        return x, n / n.norm(dim=-1, keepdim=True)
+    if spec.shape == "box":
+        t_axes = size / d.abs().clamp_min(1e-12)  # (B, F, 3)
+        t, k = t_axes.min(-1)  # (B, F)
+        n = torch.zeros_like(d).scatter_(-1, k[..., None], 1.0) * torch.sign(d)  # (B, F, 3)
+        return t[..., None] * d, n
+    # cylinder about local z
+    radial = d[..., :2].norm(dim=-1)  # (B, F)
+    t_side = torch.where(radial > 1e-12, size[0] / radial.clamp_min(1e-12), torch.full_like(radial, big))
+    t_cap = torch.where(d[..., 2].abs() > 1e-12, size[1] / d[..., 2].abs().clamp_min(1e-12), torch.full_like(radial, big))
+    side = t_side <= t_cap
+    t = torch.minimum(t_side, t_cap)[..., None]
+    x = t * d
+    n_side = torch.cat([x[..., :2], torch.zeros_like(x[..., 2:])], -1)
+    n_side = n_side / n_side.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+    n_cap = torch.cat([torch.zeros_like(x[..., :2]), torch.sign(d[..., 2:])], -1)
+    return x, torch.where(side[..., None], n_side, n_cap)
+
+
+@dataclass(frozen=True)
+class GraspSamplerSettings:
+    """Variation of the initial tripod grasps ([P]: our choice).
+
+    Attributes:
+        centre_jitter: half-range of the uniform object-centre offset per palm axis (m).
+        rpy_jitter_deg: half-range of the uniform orientation offset per angle (deg).
+        spread_deg: range of the angle of the index/middle contacts off the object's +z (deg).
+        thumb_deg: range of the thumb contact's tilt from -z toward +y (deg).
+        tilt_deg: half-range of each contact's tilt toward +x (deg).
+        friction_mu: object friction; the squeeze direction must lie in each contact's cone.
+        candidates: grasps drawn per requested grasp; the first feasible one is kept.
+    """
+
+    centre_jitter: float = 0.008
+    rpy_jitter_deg: float = 8.0
+    spread_deg: tuple[float, float] = (20.0, 34.0)
+    thumb_deg: tuple[float, float] = (0.0, 20.0)
+    tilt_deg: float = 10.0
+    friction_mu: float = 0.8
+    candidates: int = 24
+
+
+@dataclass(frozen=True)
+class Grasps:
+    """B initial tripod grasps.
+
+    Attributes:
+        p: (B, F, 3) tip-sphere centres; q: (B, F, J) joints (IK from the rest posture).
+        contact: (B, F, 3) contact points on the object surface (palm frame).
+        centre: (B, 3) object centres; rot: (B, 3, 3) object orientations (palm frame).
+        found: (B,) bool, a feasible candidate was found (else the entries are the best failed one).
+    """
+
+    p: torch.Tensor
+    q: torch.Tensor
+    contact: torch.Tensor
+    centre: torch.Tensor
+    rot: torch.Tensor
+    found: torch.Tensor
+
+
+def _uniform(gen: torch.Generator, shape: tuple[int, ...], lo: float, hi: float, dtype) -> torch.Tensor:
+    return lo + (hi - lo) * torch.rand(shape, generator=gen, dtype=dtype)
+
+
+def sample_grasps(
+    hand: AllegroHand,
+    planner: AnalyticalPlanner,
+    spec: ObjectSpec,
+    n: int,
+    generator: torch.Generator,
+    settings: GraspSamplerSettings = GraspSamplerSettings(),
+) -> Grasps:
+    """Draw ``n`` feasible tripod grasps of ``spec`` (deterministic for a generator state).
+
+    A candidate is feasible when the IK reaches all three tip centres, the planner's
+    checks pass at the grasp (joint margin, pad/friction proxy, distances, palm), and
+    the squeeze direction of every finger lies inside the object's friction cone at
+    its contact.
+
+    Args:
+        hand: hand model; planner: supplies the checks; spec: the object; n: grasps wanted;
+        generator: CPU torch generator; settings: the variation.
+
+    Returns:
+        Grasps with B = n.
+    """
+    dt = hand.dtype
+    c = settings.candidates
+    m = n * c
+    deg = math.pi / 180.0
+    centre = torch.tensor(spec.centre, dtype=dt) + _uniform(generator, (m, 3), -1, 1, dt) * settings.centre_jitter
+    rpy = (torch.tensor(spec.rpy, dtype=dt) + _uniform(generator, (m, 3), -1, 1, dt) * settings.rpy_jitter_deg) * deg
+    rot = rpy_matrix(rpy)  # (M, 3, 3)
+    spread = _uniform(generator, (m,), *settings.spread_deg, dt) * deg
+    thumb = _uniform(generator, (m,), *settings.thumb_deg, dt) * deg
+    tilt = _uniform(generator, (m, 3), -1, 1, dt) * settings.tilt_deg * deg
+    # palm-frame contact directions: f1 index (+y, +z), f2 thumb (-z, toward +y), f3 middle (-y, +z)
+    dirs = torch.stack(
+        [
+            torch.stack([torch.sin(tilt[:, 0]), torch.sin(spread), torch.cos(spread)], -1),
+            torch.stack([torch.sin(tilt[:, 1]), torch.sin(thumb), -torch.cos(thumb)], -1),
+            torch.stack([torch.sin(tilt[:, 2]), -torch.sin(spread), torch.cos(spread)], -1),
+        ],
+        1,
+    )  # (M, F, 3)
+    dirs = dirs / dirs.norm(dim=-1, keepdim=True)
+    local = torch.matmul(dirs, rot)  # (M, F, 3) = R^T d in the object frame
+    x_loc, n_loc = surface_point(spec, local / local.norm(dim=-1, keepdim=True))
+    contact = centre[:, None] + torch.matmul(x_loc, rot.transpose(-1, -2))  # (M, F, 3)
+    normal = torch.matmul(n_loc, rot.transpose(-1, -2))  # (M, F, 3) outward
+    tips = contact + TIP_RADIUS * normal
+    sol = hand.ik(tips)
+    reason = planner.check(sol.p, sol.q, sol.residual, grasp_area(sol.p))
+    u = sol.p.mean(1, keepdim=True) - sol.p
+    u = u / u.norm(dim=-1, keepdim=True)
+    in_cone = ((-normal * u).sum(-1) >= math.cos(math.atan(settings.friction_mu))).all(-1)  # (M,)
+    ok = (reason == StopReason.ACCEPTED) & in_cone  # (M,)
+    ok_nc = ok.view(n, c)
+    first = torch.argmax(ok_nc.to(torch.int64), dim=1)  # (n,) first feasible candidate
+    pick = torch.arange(n) * c + first
+    return Grasps(
+        p=sol.p[pick], q=sol.q[pick], contact=contact[pick], centre=centre[pick], rot=rot[pick], found=ok_nc.any(1)
+    )
