@@ -113,8 +113,10 @@ def dls_ik_tensor(
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, int]:
     """Tensor-only DLS iterations (no Python state, TorchScript-able; see the module docstring).
 
-    Stops when the largest joint step of every finger is below ``step_tol`` (at the
-    solution, or stuck against a limit) or after ``max_iters`` steps.
+    A finger stops moving once its largest joint step falls below ``step_tol`` (at
+    the solution, or stuck against a limit), so each finger's result does not
+    depend on the rest of the batch; the loop ends when all have stopped or after
+    ``max_iters`` steps.
 
     Args:
         target: (B, F, 3) tip targets in the palm frame (m).
@@ -132,6 +134,7 @@ def dls_ik_tensor(
     q = torch.minimum(torch.maximum(q0, lower), upper)  # (B, F, J)
     gain = torch.full_like(q[..., :1], null_gain)  # (B, F, 1)
     dq_prev = torch.zeros_like(q)  # (B, F, J)
+    running = torch.ones_like(gain)  # (B, F, 1) 1 until the finger's step falls below step_tol
     it = 0
     while it < max_iters:
         p, jac = fk_jacobian_tensor(q, rot, rot_k, rot_k2, trans, axis, tip)  # (B,F,3), (B,F,3,J)
@@ -153,9 +156,10 @@ def dls_ik_tensor(
         flip = (dq * dq_prev).sum(-1, keepdim=True) < 0  # (B, F, 1)
         gain = torch.where(flip, gain * 0.5, torch.clamp(gain * 1.5, max=null_gain))
         dq_prev = dq
-        q = torch.minimum(torch.maximum(q + dq, lower), upper)
+        q = torch.minimum(torch.maximum(q + dq * running, lower), upper)
         it += 1
-        if bool((big <= step_tol).all()):
+        running = running * (big > step_tol).to(q.dtype)  # a converged finger stays frozen
+        if not bool(running.any()):
             break
     p, r = fk_pose_tensor(q, rot, rot_k, rot_k2, trans, axis, tip)
     return q, p, r, it

@@ -72,7 +72,8 @@ class PlannerSettings:
         joint_margin: smallest distance of a joint to its limits (rad).
         friction_mu: friction coefficient of the fingertip; the cone half-angle is atan(mu).
             The proxy compares each finger's squeeze direction (toward the grasp
-            centroid) with its pad normal; 2.5 (68 deg) for rubber-covered sphere tips.
+            centroid) with its pad normal; 2.5 (68 deg) for rubber-covered sphere tips;
+            ``math.inf`` turns the check off.
         pad_axis: pad normal in the tip frame (x palmar, z out of the fingertip); the
             default points 45 deg between the two, at the middle of the usable cap of
             the tip sphere (a contact behind it would be on the nail side or the link).
@@ -102,6 +103,8 @@ class PlannerSettings:
             raise ValueError(f"expected pivot 'centroid' or 'thumb', got {self.pivot!r}")
         if not self.step_deg > 0:
             raise ValueError(f"expected step_deg > 0, got {self.step_deg}")
+        if not self.friction_mu > 0:
+            raise ValueError(f"expected friction_mu > 0, got {self.friction_mu}")
         if len(self.max_angle_deg) != 3:
             raise ValueError(f"expected 3 max angles (X, Y, Z), got {self.max_angle_deg}")
 
@@ -304,7 +307,7 @@ class AnalyticalPlanner:
         s = self.settings
         kw = dict(dtype=hand.dtype, device=hand.device)
         self._step = math.radians(s.step_deg)
-        self._cos_cone = math.cos(math.atan(s.friction_mu))
+        self._cos_cone = -1.0 if math.isinf(s.friction_mu) else math.cos(math.atan(s.friction_mu))
         pad = torch.tensor(s.pad_axis, **kw)
         self._pad = (pad / pad.norm())[:, None]  # (3, 1)
         self._palm_c = torch.tensor(s.palm_box[0], **kw)
