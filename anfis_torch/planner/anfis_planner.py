@@ -1,0 +1,121 @@
+"""ANFIS planner: next fingertips from the current ones (PP), joints from those (IK).
+
+``ANFISPlanner(fingertips (B, F, 3), axis, sense) -> (fingertips_next (B, F, 3),
+joints_next (B, F, J))`` with F = 3 (f1 index, f2 thumb, f3 middle), J = 4, palm
+frame, metres and radians.
+
+The six PP banks (axis X/Y/Z x sense -/+), 9 systems each, are stacked into one
+ANFIS of ``6 * 9`` systems and evaluated together; the requested bank's outputs
+are then picked by index.  At batch 1 the cost of a planner step is the number
+of tensor ops, not arithmetic, so computing 54 tiny systems in one pass is
+cheaper than selecting parameters first, and there is no Python loop and no
+per-bank module in the forward.
+"""
+
+from __future__ import annotations
+
+from typing import List, Tuple
+
+import torch
+from torch import Tensor, nn
+
+from ..model import ANFIS
+
+__all__ = ["ANFISPlanner", "AXES", "PP_KEYS", "pp_key"]
+
+AXES = ("X", "Y", "Z")
+#: PP bank order: key = 2 * axis + (sense > 0)
+PP_KEYS = tuple(f"{a}{s}" for a in AXES for s in ("-", "+"))
+N_FINGERS = 3
+N_JOINTS = 4
+
+
+def pp_key(axis: int, sense: int) -> int:
+    """Index of the PP bank of ``axis`` (0, 1, 2 = X, Y, Z) and ``sense`` (-1, +1)."""
+    if axis not in (0, 1, 2) or sense not in (-1, 1):
+        raise ValueError(f"expected axis in (0, 1, 2) and sense in (-1, 1), got {axis} and {sense}")
+    return 2 * axis + (1 if sense > 0 else 0)
+
+
+def _stack_banks(banks: List[ANFIS]) -> ANFIS:
+    """One ANFIS holding the systems of several same-structure banks, in order."""
+    first = banks[0]
+    for b in banks[1:]:
+        same = (b.n_inputs, b.n_mfs, b.mf_type, b.order) == (first.n_inputs, first.n_mfs,
+                                                             first.mf_type, first.order)
+        if not same:
+            raise ValueError("expected PP banks of one structure (D, M, mf, order), got "
+                             f"{(first.n_inputs, first.n_mfs, first.mf_type, first.order)} and "
+                             f"{(b.n_inputs, b.n_mfs, b.mf_type, b.order)}")
+    theta = first.consequent.theta
+    out = ANFIS(sum(b.n_systems for b in banks), first.n_inputs, first.n_mfs, mf=first.mf_type,
+                order=first.order, eps=first.eps, dtype=theta.dtype, device=theta.device)
+    out.membership.load_stacked_(torch.cat([b.membership.stacked() for b in banks]))
+    with torch.no_grad():
+        out.consequent.theta.copy_(torch.cat([b.consequent.theta for b in banks]))
+        out.input_lower.copy_(torch.cat([b.input_lower for b in banks]))
+        out.input_upper.copy_(torch.cat([b.input_upper for b in banks]))
+    return out
+
+
+class ANFISPlanner(nn.Module):
+    """PP -> IK in one TorchScript-able module.
+
+    Args:
+        pp_banks: six banks of 9 systems in :data:`PP_KEYS` order; system ``3 f + c``
+            predicts coordinate ``c`` of finger ``f`` from finger ``f``'s fingertip.
+        ik_bank: 12 systems; system ``4 f + j`` predicts joint ``j`` of finger ``f``.
+        pp_residual: the PP systems predict the displacement ``P_k+1 - P_k`` (added
+            back here) rather than ``P_k+1`` itself.
+        input_lower, input_upper: ``(F, 3)`` fingertip range of the training data.
+
+    Attributes ``input_lower`` / ``input_upper`` travel with the scripted file so a
+    caller can tell when an input lies outside what the planner has seen
+    (:meth:`in_range`).
+    """
+
+    def __init__(self, pp_banks: List[ANFIS], ik_bank: ANFIS, pp_residual: bool,
+                 input_lower: Tensor, input_upper: Tensor) -> None:
+        super().__init__()
+        if len(pp_banks) != len(PP_KEYS):
+            raise ValueError(f"expected {len(PP_KEYS)} PP banks ({', '.join(PP_KEYS)}), got {len(pp_banks)}")
+        for b in pp_banks:
+            if b.n_systems != 9 or b.n_inputs != 3:
+                raise ValueError(f"expected PP banks of 9 systems with 3 inputs, got S={b.n_systems}, D={b.n_inputs}")
+        if ik_bank.n_systems != N_FINGERS * N_JOINTS or ik_bank.n_inputs != 3:
+            raise ValueError(f"expected an IK bank of 12 systems with 3 inputs, got "
+                             f"S={ik_bank.n_systems}, D={ik_bank.n_inputs}")
+        for name, t in (("input_lower", input_lower), ("input_upper", input_upper)):
+            if tuple(t.shape) != (N_FINGERS, 3):
+                raise ValueError(f"expected {name} of shape (3, 3), got {tuple(t.shape)}")
+        self.pp = _stack_banks(pp_banks)
+        self.ik = _stack_banks([ik_bank])
+        self.pp_residual = pp_residual
+        self.n_pp = 9
+        dtype = self.pp.consequent.theta.dtype
+        self.register_buffer("pp_finger", torch.arange(len(PP_KEYS) * 9) % 9 // 3)  # (6 * 9,)
+        self.register_buffer("ik_finger", torch.arange(N_FINGERS * N_JOINTS) // N_JOINTS)  # (12,)
+        self.register_buffer("input_lower", input_lower.detach().to(dtype).clone())
+        self.register_buffer("input_upper", input_upper.detach().to(dtype).clone())
+
+    def forward(self, fingertips: Tensor, axis: int, sense: int) -> Tuple[Tensor, Tensor]:
+        """``fingertips (B, F, 3), axis, sense -> (fingertips_next (B, F, 3), joints (B, F, J))``."""
+        if fingertips.dim() != 3 or fingertips.size(1) != 3 or fingertips.size(2) != 3:
+            raise ValueError("expected fingertips of shape (B, 3, 3), got " + str(list(fingertips.shape)))
+        if axis < 0 or axis > 2 or (sense != 1 and sense != -1):
+            raise ValueError("expected axis in (0, 1, 2) and sense in (-1, 1), got "
+                             + str(axis) + " and " + str(sense))
+        key = 2 * axis + (1 if sense > 0 else 0)
+        b = fingertips.size(0)
+        pp_out = self.pp(fingertips.index_select(1, self.pp_finger))  # (B, 6 * 9)
+        nxt = pp_out.narrow(1, key * self.n_pp, self.n_pp).reshape(b, 3, 3)  # (B, F, 3)
+        if self.pp_residual:
+            nxt = nxt + fingertips
+        joints = self.ik(nxt.index_select(1, self.ik_finger)).reshape(b, 3, 4)  # (B, F, J)
+        return nxt, joints
+
+    @torch.jit.export
+    def in_range(self, fingertips: Tensor) -> Tensor:
+        """``(B, F, 3) -> (B,)`` True where every coordinate lies inside the training range."""
+        inside = (fingertips >= self.input_lower) & (fingertips <= self.input_upper)
+        return inside.flatten(1).all(1)

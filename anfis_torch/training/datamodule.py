@@ -1,0 +1,187 @@
+"""The rotation data set as ANFIS bank inputs/targets, under Lightning.
+
+Banks (DESIGN §5):
+
+* ``ik``: 12 systems, system ``4 f + j`` maps fingertip ``f`` to joint ``j``;
+* ``pp_<axis>_<neg|pos>``: 9 systems each, system ``3 f + c`` maps fingertip ``f``
+  to coordinate ``c`` of its next position (or of its displacement when
+  ``pp_residual``), trained on that axis and sense's samples only.
+
+Leave-one-object-out: the test object is held out entirely; ``val_fraction`` of
+the remaining sequences (whole sequences, seeded) are the validation
+("checking") data that pick each system's best epoch.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+from dataclasses import replace
+from pathlib import Path
+from typing import Dict, Iterator, List, Optional, Tuple
+
+import lightning as L
+import numpy as np
+import torch
+from torch import Tensor
+from torch.utils.data import DataLoader, Dataset as TorchDataset
+
+from ..data.clean import clean_outliers
+from ..data.dataset import Dataset, load_dataset, split_leave_one_object_out
+from ..data.generate import GeneratorSettings, generate_dataset
+from ..planner import AXES
+from .evaluation import IK_NAMES, PP_NAMES
+
+__all__ = ["RotationDataModule", "bank_name", "BANK_NAMES", "cached_dataset", "bank_arrays"]
+
+log = logging.getLogger(__name__)
+
+
+def bank_name(axis: int, sense: int) -> str:
+    return f"pp_{AXES[axis].lower()}_{'pos' if sense > 0 else 'neg'}"
+
+
+#: IK first, then the PP banks in ``PP_KEYS`` order (axis-major, sense - then +)
+BANK_NAMES = ["ik"] + [bank_name(a, s) for a in range(3) for s in (-1, 1)]
+_PP_FINGER = np.arange(9) // 3
+_IK_FINGER = np.arange(12) // 4
+
+
+def cached_dataset(cache_dir: Path, seed: int, sequences_per_axis: int = 5,
+                   clean: bool = True, progress: bool = False) -> Tuple[Dataset, Path]:
+    """The generated data set for these settings, from the cache or made (and cached) now."""
+    settings = GeneratorSettings(sequences_per_axis=sequences_per_axis)
+    key = json.dumps({"settings": settings.to_dict(), "seed": seed, "clean": clean}, sort_keys=True,
+                     default=str)
+    digest = hashlib.sha256(key.encode()).hexdigest()[:12]
+    path = Path(cache_dir) / f"allegro_rotations_{digest}.npz"
+    if path.exists():
+        return load_dataset(path), path
+    log.info("generating the data set (%s): not in the cache", path)
+    ds = generate_dataset(settings, seed=seed, progress=progress)
+    if clean:
+        ds, _ = clean_outliers(ds)
+    ds.save(path)
+    return ds, path
+
+
+def bank_arrays(ds: Dataset, pp_residual: bool) -> Dict[str, Tuple[np.ndarray, np.ndarray]]:
+    """``{bank: (x (N_b, S, 3), y (N_b, S))}`` for the IK bank and the six PP banks."""
+    out = {"ik": (ds.p_k[:, _IK_FINGER], ds.q_k.reshape(len(ds), 12))}
+    for a in range(3):
+        for s in (-1, 1):
+            m = (ds.axis == a) & (ds.sense == s)
+            target = ds.p_next[m] - ds.p_k[m] if pp_residual else ds.p_next[m]
+            out[bank_name(a, s)] = (ds.p_k[m][:, _PP_FINGER], target.reshape(-1, 9))
+    return out
+
+
+class _Chunks(TorchDataset):
+    """Item ``i``: ``{bank: (x_i, y_i)}`` with the ``i``-th chunk of every bank that has one."""
+
+    def __init__(self, arrays: Dict[str, Tuple[Tensor, Tensor]], chunk: int) -> None:
+        self.arrays = arrays
+        self.chunk = chunk
+        self.n = max((len(x) + chunk - 1) // chunk for x, _ in arrays.values()) if arrays else 0
+
+    def __len__(self) -> int:
+        return self.n
+
+    def __getitem__(self, i: int):
+        lo, hi = i * self.chunk, (i + 1) * self.chunk
+        return {k: (x[lo:hi], y[lo:hi]) for k, (x, y) in self.arrays.items() if lo < len(x)}
+
+
+class RotationDataModule(L.LightningDataModule):
+    """Generated (or loaded) rotation data, split leave-one-object-out, as bank tensors.
+
+    Args:
+        test_object: the held-out object (name or index).
+        path: an existing data set file; ``None`` generates one (cached in ``cache_dir``
+            by its settings).
+        cache_dir: where generated data sets are cached.
+        seed: generator and validation-split seed.
+        sequences_per_axis: initial grasps per object and axis (paper: 5).
+        val_fraction: share of training sequences used as validation data.
+        pp_residual: PP targets are ``P_k+1 - P_k``.
+        chunk: samples per chunk for the streamed passes.
+        dtype: ``"float64"`` or ``"float32"``.
+    """
+
+    def __init__(self, test_object: str | int = "box", path: Optional[str] = None,
+                 cache_dir: str = "data_cache", seed: int = 0, sequences_per_axis: int = 5,
+                 val_fraction: float = 0.2, pp_residual: bool = True, chunk: int = 2048,
+                 dtype: str = "float64") -> None:
+        super().__init__()
+        if not 0.0 <= val_fraction < 1.0:
+            raise ValueError(f"expected 0 <= val_fraction < 1, got {val_fraction}")
+        self.test_object = test_object
+        self.path = path
+        self.cache_dir = cache_dir
+        self.seed = seed
+        self.sequences_per_axis = sequences_per_axis
+        self.val_fraction = val_fraction
+        self.pp_residual = pp_residual
+        self.chunk = chunk
+        self.dtype = {"float64": torch.float64, "float32": torch.float32}[dtype]
+        self.dataset: Optional[Dataset] = None
+        self.dataset_path: Optional[Path] = None
+
+    # -- data ----------------------------------------------------------------
+    def setup(self, stage: Optional[str] = None) -> None:
+        if self.dataset is not None:
+            return
+        if self.path is not None:
+            self.dataset, self.dataset_path = load_dataset(self.path), Path(self.path)
+        else:
+            self.dataset, self.dataset_path = cached_dataset(Path(self.cache_dir), self.seed,
+                                                             self.sequences_per_axis)
+        train_all, self.test = split_leave_one_object_out(self.dataset, self.test_object)
+        self.train, self.val = self._split_val(train_all)
+        self.arrays = {split: self._tensors(bank_arrays(ds, self.pp_residual))
+                       for split, ds in (("train", self.train), ("val", self.val), ("test", self.test))
+                       if ds is not None and len(ds)}
+
+    def _split_val(self, ds: Dataset) -> Tuple[Dataset, Optional[Dataset]]:
+        if self.val_fraction == 0:
+            return ds, None
+        seqs = np.unique(ds.sequence)
+        rng = np.random.default_rng(self.seed)
+        n_val = max(1, int(round(self.val_fraction * len(seqs))))
+        val_seqs = rng.choice(seqs, size=n_val, replace=False)
+        m = np.isin(ds.sequence, val_seqs)
+        return ds.subset(~m), ds.subset(m)
+
+    def _tensors(self, arrays):
+        return {k: (torch.as_tensor(x, dtype=self.dtype), torch.as_tensor(y, dtype=self.dtype))
+                for k, (x, y) in arrays.items()}
+
+    def layout(self) -> Dict[str, tuple]:
+        """``{bank: (S, D, system names)}`` for :meth:`HybridANFISModule.build`."""
+        return {name: (len(IK_NAMES) if name == "ik" else len(PP_NAMES), 3,
+                       IK_NAMES if name == "ik" else PP_NAMES) for name in BANK_NAMES}
+
+    def train_inputs(self) -> Dict[str, Tensor]:
+        return {k: x for k, (x, _) in self.arrays["train"].items()}
+
+    def input_range(self) -> Tuple[Tensor, Tensor]:
+        """Fingertip range of the training data: ``lower, upper (F, 3)``."""
+        p = torch.as_tensor(self.train.p_k)
+        return p.amin(0), p.amax(0)
+
+    def chunks(self, bank: str, split: str, device=None) -> Iterator[Tuple[Tensor, Tensor]]:
+        x, y = self.arrays[split][bank]
+        for i in range(0, len(x), self.chunk):
+            yield x[i:i + self.chunk].to(device), y[i:i + self.chunk].to(device)
+
+    # -- loaders -----------------------------------------------------------------
+    def _loader(self, split: str) -> DataLoader:
+        return DataLoader(_Chunks(self.arrays.get(split, {}), self.chunk), batch_size=None,
+                          shuffle=False, num_workers=0)
+
+    def train_dataloader(self) -> DataLoader:
+        return self._loader("train")
+
+    def val_dataloader(self) -> DataLoader:
+        return self._loader("val")

@@ -1,0 +1,124 @@
+"""Figures of a run (matplotlib, Agg canvas; files written atomically)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Dict, Mapping
+
+import numpy as np
+import torch
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+from ..model import ANFIS
+from ..planner import AXES, ANFISPlanner
+from .evaluation import IK_NAMES, PP_NAMES
+from .export import atomic_write
+
+__all__ = ["save_figure", "plot_mf_banks", "plot_predicted_vs_expected", "plot_trajectories",
+           "plot_joint_trajectories"]
+
+
+def save_figure(fig: Figure, path: Path) -> Figure:
+    FigureCanvasAgg(fig)
+    atomic_write(Path(path), lambda p: fig.savefig(p, format="png", dpi=110))
+    return fig
+
+
+def plot_mf_banks(banks: Mapping[str, ANFIS], before: Mapping[str, ANFIS], path: Path) -> Figure:
+    """MFs of the first system of every bank over its input range: before (dashed) and after."""
+    names = list(banks)
+    fig = Figure(figsize=(11, 2.2 * len(names)), layout="constrained")
+    axes = fig.subplots(len(names), 3, squeeze=False)
+    for i, name in enumerate(names):
+        for d in range(3):
+            ax = axes[i][d]
+            bank = banks[name]
+            lo = float(bank.input_lower[0, d])
+            hi = float(bank.input_upper[0, d])
+            pad = 0.1 * (hi - lo)
+            xs = torch.linspace(lo - pad, hi + pad, 200, dtype=bank.input_lower.dtype)
+            x = bank.input_lower[0].repeat(200, 1).clone()
+            x[:, d] = xs
+            for model, style in ((before[name], "--"), (bank, "-")):
+                with torch.no_grad():
+                    mu = model.membership_grades(x)[:, 0, d]  # (B, M)
+                for m in range(mu.shape[1]):
+                    ax.plot(xs.numpy() * 1000, mu[:, m].numpy(), style, color=f"C{m}")
+            ax.set_title(f"{name} system 0, input {'xyz'[d]}", fontsize=8)
+            ax.set_xlabel("mm", fontsize=7)
+            ax.tick_params(labelsize=7)
+    fig.suptitle("membership functions: before (dashed) and after training")
+    return save_figure(fig, path)
+
+
+def plot_predicted_vs_expected(planner: ANFISPlanner, test, path_pp: Path, path_ik: Path):
+    """Held-out object: PP next-fingertip and IK joint predictions against the data."""
+    dtype = planner.input_lower.dtype
+    p_k = torch.as_tensor(test.p_k).to(dtype)
+    pred = torch.zeros(len(test), 3, 3, dtype=torch.float64)
+    with torch.no_grad():
+        for a in range(3):
+            for s in (-1, 1):
+                m = torch.as_tensor((test.axis == a) & (test.sense == s))
+                if bool(m.any()):
+                    pred[m] = planner(p_k[m], a, s)[0].double()
+        ik = planner.ik(p_k.index_select(1, planner.ik_finger)).double().numpy()
+    figs = []
+    for path, y_pred, y_true, names, unit in (
+        (path_pp, pred.reshape(-1, 9).numpy() * 1000, test.p_next.reshape(-1, 9) * 1000, PP_NAMES, "mm"),
+        (path_ik, ik, test.q_k.reshape(-1, 12), IK_NAMES, "rad"),
+    ):
+        n = len(names)
+        cols = 3 if n == 9 else 4
+        fig = Figure(figsize=(3 * cols, 2.6 * (n // cols)), layout="constrained")
+        axes = fig.subplots(n // cols, cols, squeeze=False).ravel()
+        for j, ax in enumerate(axes):
+            ax.scatter(y_true[:, j], y_pred[:, j], s=3, alpha=0.5)
+            lims = [min(y_true[:, j].min(), y_pred[:, j].min()), max(y_true[:, j].max(), y_pred[:, j].max())]
+            ax.plot(lims, lims, "k--", lw=0.8)
+            ax.set_title(names[j], fontsize=8)
+            ax.set_xlabel(f"expected ({unit})", fontsize=7)
+            ax.set_ylabel(f"predicted ({unit})", fontsize=7)
+            ax.tick_params(labelsize=7)
+        fig.suptitle(f"{'ANFIS-PP next fingertip' if n == 9 else 'ANFIS-IK joints'}: held-out object")
+        figs.append(save_figure(fig, path))
+    return tuple(figs)
+
+
+def plot_trajectories(trajs: Dict[str, dict], path: Path) -> Figure:
+    """Fingertip coordinates over the closed-loop rollout of the first grasp per axis
+    (like the paper's Figures 11-12): ANFIS (solid) and analytical (dashed)."""
+    fig = Figure(figsize=(12, 3 * len(trajs)), layout="constrained")
+    axes = fig.subplots(len(trajs), 3, squeeze=False)
+    for i, (axis_name, pair) in enumerate(trajs.items()):
+        for f in range(3):
+            ax = axes[i][f]
+            for label, style in (("anfis", "-"), ("analytical", "--")):
+                tr = pair[label]
+                p = tr.fingertips[0, :, f].numpy() * 1000  # (T+1, 3)
+                for c in range(3):
+                    ax.plot(p[:, c], style, color=f"C{c}", label=f"{'xyz'[c]} {label}" if f == 0 else None)
+            ax.set_title(f"rotation about {axis_name}: f{f + 1} fingertip (mm)", fontsize=8)
+            ax.set_xlabel("step", fontsize=7)
+            ax.tick_params(labelsize=7)
+        axes[i][0].legend(fontsize=6, ncol=2)
+    return save_figure(fig, path)
+
+
+def plot_joint_trajectories(trajs: Dict[str, dict], path: Path) -> Figure:
+    """Joints of f1 (index) over the rollout (like the paper's Figure 17)."""
+    fig = Figure(figsize=(12, 3 * len(trajs)), layout="constrained")
+    axes = fig.subplots(len(trajs), 3, squeeze=False)
+    for i, (axis_name, pair) in enumerate(trajs.items()):
+        for f in range(3):
+            ax = axes[i][f]
+            for label, style in (("anfis", "-"), ("analytical", "--")):
+                q = pair[label].joints[0, :, f].numpy()  # (T+1, J)
+                for j in range(4):
+                    ax.plot(q[:, j], style, color=f"C{j}", label=f"q{f + 1}{j + 1} {label}" if f == 0 else None)
+            ax.set_title(f"rotation about {axis_name}: f{f + 1} joints (rad)", fontsize=8)
+            ax.set_xlabel("step", fontsize=7)
+            ax.tick_params(labelsize=7)
+        axes[i][0].legend(fontsize=6, ncol=2)
+    return save_figure(fig, path)

@@ -1,0 +1,10 @@
+_target_: anfis_torch.training.RotationDataModule
+test_object: box          # leave-one-object-out: sphere | cylinder | box | egg
+path: null                # an existing data set file; null = generate (cached by settings)
+cache_dir: ${oc.env:ANFIS_DATA_CACHE,${hydra:runtime.cwd}/data_cache}
+seed: ${seed}
+sequences_per_axis: 5     # paper: 15 sequences per object, 5 per axis
+val_fraction: 0.2         # training sequences held out as checking data (best epoch per system)
+pp_residual: true         # ANFIS-PP learns P_k+1 - P_k (added back in the planner)
+chunk: 2048
+dtype: float64
