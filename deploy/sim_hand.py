@@ -1,0 +1,355 @@
+"""A simulated Allegro V4 hand: a node on the CAN bus speaking the V4 protocol.
+
+It runs in its own thread (``virtual`` bus, same process) or process
+(``udp_multicast``, ``python -m deploy.sim_hand``) and answers like the hand:
+
+* system on/off (servo), set periods (position streaming every N ms, 0 stops it),
+  position frames of the four fingers every period, RTR requests for one
+  position frame, hand information (hardware 4.x, right hand, status bits) and
+  serial number;
+* torque (duty) frames drive a joint model, one decoupled joint per axis:
+  ``I_j qdd = duty / K - G_j(q) - b qd - friction``, with ``I_j`` the diagonal
+  of the finger's inertia matrix at the start pose (URDF inertials) plus a
+  motor armature, gravity ``G(q)`` from the URDF inertials, viscous damping,
+  Coulomb friction (stiction as an implicit impulse) and inelastic joint stops
+  ``stop_margin`` outside the URDF limits (the URDF limits are the xacro's
+  mechanical range moved 0.1 rad inwards).  Semi-implicit Euler at ``substep_s``.
+* faults after ``fault_after_s`` seconds of servo on: ``silent`` (sends nothing
+  more), ``garbage`` (adds malformed or foreign frames to every broadcast),
+  ``frozen_joint`` (joint ``frozen_joint`` stuck where it is), ``latency``
+  (every outgoing frame held back ``latency_ms``).
+
+The numbers of the joint model (armature, damping, friction) are not measured
+on a hand: they are chosen so the driver's default PD gains (kp 4000, kd
+150-300 counts) are well damped at the 3 ms cycle, as on the real hand.
+
+Shapes: joint vectors ``(16,)`` in URDF order.
+"""
+
+from __future__ import annotations
+
+import argparse
+import heapq
+import logging
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import can
+import numpy as np
+
+from deploy import protocol
+from deploy.kinematics import HandModel, load_hand_model
+from deploy.transport import HAND_ACCEPTS, BusConfig, Transport, open_bus
+
+__all__ = ["FAULTS", "SimParams", "SimHand", "DEFAULT_POSE_DEG", "main"]
+
+log = logging.getLogger(__name__)
+
+FAULTS: tuple[str, ...] = ("silent", "garbage", "frozen_joint", "latency")
+
+#: Start pose of the simulated hand (degrees, URDF order): a three-finger
+#: precision grasp, index and middle flexed towards the opposed thumb (tips
+#: 5-6 cm apart), ring at the driver's home pose (5, -5, 50, 45).  From it the
+#: grasp can turn ±30° about X inside the joint limits (Y: -24.5/+30, Z: -26.5/+22.5).
+DEFAULT_POSE_DEG: tuple[float, ...] = (0.0, 55.0, 35.0, 20.0) * 2 + (5.0, -5.0, 50.0, 45.0) + (65.0, 30.0, 40.0, 40.0)
+
+
+@dataclass
+class SimParams:
+    """Parameters of the simulated hand (SI units, angles in rad unless *_deg)."""
+
+    initial_pose_deg: Sequence[float] = DEFAULT_POSE_DEG
+    gravity: Sequence[float] = (0.0, 0.0, -9.81)  # palm frame, m/s^2
+    armature: float = 1.0e-3  # kg m^2, reflected motor inertia added to every joint
+    damping: float = 0.02  # N m s / rad
+    friction: float = 0.005  # N m, Coulomb
+    stop_margin: float = 0.1  # rad, mechanical stops outside the URDF limits
+    substep_s: float = 0.0005
+    hardware_version: int = 0x0401  # major 4 (byte 1), minor 1
+    firmware_version: int = 0x0203
+    hand_type: int = 0  # right
+    temperature_c: int = 35
+    serial: str = "SIM00001"
+    noise_counts: float = 0.0  # std of encoder noise, counts
+    seed: int = 0
+    fault: str | None = None
+    fault_after_s: float = 1.0  # after servo on
+    frozen_joint: int = 1
+    latency_ms: float = 20.0
+    garbage_per_cycle: int = 2
+    record: bool = True  # keep the received commands (tests)
+
+    def __post_init__(self) -> None:
+        if self.fault is not None and self.fault not in FAULTS:
+            raise ValueError(f"expected sim.fault one of {FAULTS} or null, got {self.fault!r}")
+        if len(self.initial_pose_deg) != 16:
+            raise ValueError(f"expected 16 initial joint angles, got {len(self.initial_pose_deg)}")
+        if not 0 <= self.frozen_joint < 16:
+            raise ValueError(f"expected sim.frozen_joint in 0..15, got {self.frozen_joint}")
+
+
+@dataclass
+class _Received:
+    time: float
+    frame: protocol.Frame
+
+
+class SimHand:
+    """The simulated hand on ``bus`` (owned: shut down by :meth:`stop`).
+
+    Use as a context manager, or :meth:`start` / :meth:`stop`.
+    """
+
+    def __init__(self, bus: can.BusABC, model: HandModel | None = None, params: SimParams | None = None) -> None:
+        self.params = params or SimParams()
+        self.model = model or load_hand_model()
+        p = self.params
+        self.transport = Transport(bus, accept=HAND_ACCEPTS, record=False, name="sim-hand")
+        self.q = np.radians(np.asarray(p.initial_pose_deg, float))  # (16,)
+        self.qd = np.zeros(16)
+        self.gravity = np.asarray(p.gravity, float)
+        self.inertia = self.model.mass_matrix_diagonal(self.q) + p.armature  # (16,)
+        self.stop_lo = self.model.lower - p.stop_margin
+        self.stop_hi = self.model.upper + p.stop_margin
+        self.k = protocol.torque_counts_per_nm((p.hardware_version >> 8) & 0xFF)
+        self.duty = np.zeros(16)
+        self.servo_on = False
+        self.period_s = 0.0
+        self.servo_on_since: float | None = None
+        self.broadcasts = 0
+        self.garbage_sent = 0
+        self.torque_frames = 0
+        self.received: list[_Received] = []
+        self.frozen_at: float | None = None
+        self._rng = np.random.default_rng(p.seed)
+        self._t_phys: float | None = None
+        self._g = np.zeros(16)
+        self._t_g = -1.0
+        self._next_broadcast = 0.0
+        self._delayed: list[tuple[float, int, can.Message]] = []
+        self._events: list[tuple[float, protocol.Frame]] = []
+        self._seq = 0
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._lock = threading.Lock()
+        self.error: BaseException | None = None
+
+    # -- lifetime --------------------------------------------------------------
+
+    def start(self) -> "SimHand":
+        if self._thread is not None:
+            raise RuntimeError("expected a stopped simulated hand, got one already running")
+        self._thread = threading.Thread(target=self._run, name="sim-hand", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        """Stop the thread and shut the bus down (idempotent)."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+            if not self._thread.is_alive():
+                for frame in self.transport.read_available(256):  # what arrived last still counts
+                    self._handle(frame, time.perf_counter())
+                self._integrate(time.perf_counter())
+        self.transport.close()
+
+    def __enter__(self) -> "SimHand":
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    def state(self) -> tuple[np.ndarray, np.ndarray]:
+        """(q, qd), both (16,), copied under the lock."""
+        with self._lock:
+            return self.q.copy(), self.qd.copy()
+
+    # -- thread ----------------------------------------------------------------
+
+    def _run(self) -> None:
+        try:
+            while not self._stop.is_set():
+                now = time.perf_counter()
+                if self.period_s > 0.0 and now >= self._next_broadcast:
+                    self._integrate(now)
+                    self._broadcast(now)
+                    self._next_broadcast += self.period_s
+                    if self._next_broadcast < now:  # fell behind: do not burst
+                        self._next_broadcast = now + self.period_s
+                elif self.period_s == 0.0:
+                    self._integrate(now)
+                self._release(now)
+                wake = now + 0.002
+                if self.period_s > 0.0:
+                    wake = min(wake, self._next_broadcast)
+                if self._delayed:
+                    wake = min(wake, self._delayed[0][0])
+                frame = self.transport.poll(max(0.0, wake - time.perf_counter()))
+                if frame is not None:
+                    self._handle(frame, time.perf_counter())
+                    for frame in self.transport.read_available(64):
+                        self._handle(frame, time.perf_counter())
+        except BaseException as err:  # kept for whoever started us
+            self.error = err
+            log.exception("simulated hand stopped on an error")
+
+    def _fault_active(self, now: float) -> bool:
+        p = self.params
+        return p.fault is not None and self.servo_on_since is not None and now - self.servo_on_since >= p.fault_after_s
+
+    def _integrate(self, now: float) -> None:
+        """Advance the joint model to ``now``, applying queued commands at their arrival times."""
+        for t, frame in self._events:
+            self._advance(t)
+            self._apply(frame, t)
+        self._events.clear()
+        self._advance(now)
+
+    def _advance(self, now: float) -> None:
+        if self._t_phys is None:
+            self._t_phys = now
+            return
+        p = self.params
+        h = p.substep_s
+        n = int((now - self._t_phys) / h)
+        if n <= 0:
+            return
+        self._t_phys += n * h
+        n = min(n, 200)  # a stalled thread does not integrate seconds at once
+        if now - self._t_g > 0.001:
+            self._g = self.model.gravity_torques(self.q, self.gravity)  # (16,)
+            self._t_g = now
+        frozen = self._fault_active(now) and p.fault == "frozen_joint"
+        if frozen and self.frozen_at is None:
+            self.frozen_at = float(self.q[p.frozen_joint])
+        tau_m = self.duty / self.k if self.servo_on else np.zeros(16)
+        fr = p.friction * h / self.inertia
+        q, qd = self.q.copy(), self.qd.copy()
+        for _ in range(n):
+            tau = tau_m - self._g - p.damping * qd
+            v = qd + h * tau / self.inertia
+            v = np.where(np.abs(v) <= fr, 0.0, v - np.sign(v) * fr)
+            q = q + h * v
+            lo, hi = q < self.stop_lo, q > self.stop_hi
+            if lo.any() or hi.any():
+                q = np.clip(q, self.stop_lo, self.stop_hi)
+                v = np.where((lo & (v < 0)) | (hi & (v > 0)), 0.0, v)
+            if frozen:
+                q[p.frozen_joint] = self.frozen_at
+                v[p.frozen_joint] = 0.0
+            qd = v
+        with self._lock:
+            self.q, self.qd = q, qd
+
+    # -- frames out ---------------------------------------------------------------
+
+    def _send(self, msg: can.Message, now: float) -> None:
+        if self._fault_active(now):
+            if self.params.fault == "silent":
+                return
+            if self.params.fault == "latency":
+                self._seq += 1
+                heapq.heappush(self._delayed, (now + self.params.latency_ms * 1e-3, self._seq, msg))
+                return
+        self.transport.send(msg)
+
+    def _release(self, now: float) -> None:
+        while self._delayed and self._delayed[0][0] <= now:
+            _, _, msg = heapq.heappop(self._delayed)
+            self.transport.send(msg)
+
+    def _positions(self, finger: int) -> can.Message:
+        q = self.q[4 * finger : 4 * finger + 4]
+        if self.params.noise_counts > 0:
+            q = q + self._rng.normal(0.0, self.params.noise_counts * protocol.RAD_PER_COUNT, 4)
+        return protocol.encode_positions(finger, q.tolist())
+
+    def _broadcast(self, now: float) -> None:
+        for f in range(4):
+            self._send(self._positions(f), now)
+        self.broadcasts += 1
+        if self._fault_active(now) and self.params.fault == "garbage":
+            for _ in range(self.params.garbage_per_cycle):
+                self.transport.send(self._garbage())
+                self.garbage_sent += 1
+
+    def _garbage(self) -> can.Message:
+        """Frames a PC must not choke on: each kind in turn."""
+        kind = self.garbage_sent % 7
+        r = bytes(self._rng.integers(0, 256, 8, dtype=np.uint8).tolist())
+        if kind == 0:  # unknown command id
+            return can.Message(arbitration_id=0x7F0, data=r, is_extended_id=False)
+        if kind == 1:  # position id, short payload
+            return can.Message(arbitration_id=0x084, data=r[:5], is_extended_id=False)
+        if kind == 2:  # extended id
+            return can.Message(arbitration_id=0x1ABCDE, data=r, is_extended_id=True)
+        if kind == 3:  # another device id on a position id
+            return can.Message(arbitration_id=0x081, data=r, is_extended_id=False)
+        if kind == 4:  # an error frame
+            return can.Message(arbitration_id=0x0, is_error_frame=True, is_extended_id=False)
+        if kind == 5:  # serial reply with non-ASCII bytes
+            return can.Message(arbitration_id=0x220, data=b"\xff" * 8, is_extended_id=False)
+        return can.Message(arbitration_id=0x180, data=r, is_extended_id=False)  # a torque frame: not for the PC
+
+    # -- frames in ------------------------------------------------------------------
+
+    def _handle(self, frame: protocol.Frame, now: float) -> None:
+        """Commands that act on the joints wait for the next integration; requests are answered now."""
+        if self.params.record:
+            self.received.append(_Received(now, frame))
+        if isinstance(frame, (protocol.TorqueCommand, protocol.SystemOn, protocol.SystemOff)):
+            self._events.append((now, frame))
+            if isinstance(frame, protocol.TorqueCommand):
+                self.torque_frames += 1
+        elif isinstance(frame, protocol.SetPeriods):
+            self.period_s = frame.position_ms * 1e-3
+            self._next_broadcast = now + self.period_s
+        elif isinstance(frame, protocol.PositionRequest):
+            self._integrate(now)
+            self._send(self._positions(frame.finger), now)
+        elif isinstance(frame, protocol.HandInfoRequest):
+            p = self.params
+            self._integrate(now)
+            info = protocol.HandInfo(p.hardware_version, p.firmware_version, p.hand_type, p.temperature_c, int(self.servo_on))
+            self._send(protocol.encode_hand_info(info), now)
+        elif isinstance(frame, protocol.SerialRequest):
+            self._send(protocol.encode_serial(self.params.serial), now)
+
+    def _apply(self, frame: protocol.Frame, now: float) -> None:
+        if isinstance(frame, protocol.TorqueCommand):
+            self.duty[4 * frame.finger : 4 * frame.finger + 4] = frame.duty
+        elif isinstance(frame, protocol.SystemOn):
+            if not self.servo_on:
+                self.servo_on_since = now
+            self.servo_on = True
+        elif isinstance(frame, protocol.SystemOff):
+            self.servo_on = False
+            self.duty[:] = 0.0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the simulated hand as its own process (e.g. on ``udp_multicast``) until Ctrl-C."""
+    ap = argparse.ArgumentParser(prog="python -m deploy.sim_hand", description=__doc__.splitlines()[0])
+    ap.add_argument("--interface", default="udp_multicast")
+    ap.add_argument("--channel", default="239.74.163.2")
+    ap.add_argument("--urdf", default=None)
+    ap.add_argument("--fault", default=None, choices=FAULTS)
+    ap.add_argument("--fault-after-s", type=float, default=1.0)
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO)
+    bus = open_bus(BusConfig(interface=args.interface, channel=args.channel))
+    hand = SimHand(bus, load_hand_model(args.urdf), SimParams(fault=args.fault, fault_after_s=args.fault_after_s, record=False))
+    with hand:
+        try:
+            while hand._thread is not None and hand._thread.is_alive():
+                time.sleep(0.2)
+        except KeyboardInterrupt:
+            pass
+    return 0 if hand.error is None else 1
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())

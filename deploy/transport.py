@@ -1,0 +1,258 @@
+"""Transport: owns one ``can.BusABC``, decodes what comes in, records the traffic.
+
+The bus is built from a :class:`BusConfig` (interface, channel, bitrate
+1 Mbit/s): ``socketcan`` (bitrate set on the interface with ``ip link``, not by
+python-can) and ``pcan`` for the real hand, ``virtual`` (threads of one
+process) and ``udp_multicast`` (processes on one host) for tests and dry runs.
+Or a ready bus is injected (``Transport(bus)``), which is how tests wrap one.
+
+Every received frame that is not understood, or not meant for this node, is
+counted (:attr:`Transport.unknown_frames`) and logged (rate limited), and
+:meth:`Transport.poll` carries on; it never raises for a bad frame.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterable
+
+import can
+
+from deploy import protocol
+from deploy.safety import BusFault
+
+__all__ = ["BusConfig", "UnknownFrame", "Transport", "open_bus", "HOST_ACCEPTS", "HAND_ACCEPTS", "write_asc"]
+
+log = logging.getLogger(__name__)
+
+#: Frames the PC side expects from the hand.
+HOST_ACCEPTS: tuple[type, ...] = (protocol.Positions, protocol.HandInfo, protocol.Serial)
+#: Frames the hand side expects from the PC.
+HAND_ACCEPTS: tuple[type, ...] = (
+    protocol.SystemOn,
+    protocol.SystemOff,
+    protocol.SetPeriods,
+    protocol.TorqueCommand,
+    protocol.PositionRequest,
+    protocol.HandInfoRequest,
+    protocol.SerialRequest,
+)
+
+# python-can ignores or refuses a bitrate on these (socketcan: set with ip link).
+_NO_BITRATE = {"socketcan", "virtual", "udp_multicast", "socketcand"}
+
+
+@dataclass
+class BusConfig:
+    """Where the hand is.  ``options`` go to ``can.Bus`` unchanged."""
+
+    interface: str = "virtual"
+    channel: str = "allegro"
+    bitrate: int = 1_000_000
+    device_id: int = 0
+    options: dict[str, Any] = field(default_factory=dict)
+
+
+def open_bus(cfg: BusConfig) -> can.BusABC:
+    """``can.Bus`` from the config; a failure becomes :class:`BusFault` naming the interface."""
+    kwargs: dict[str, Any] = dict(cfg.options)
+    if cfg.interface not in _NO_BITRATE:
+        kwargs.setdefault("bitrate", int(cfg.bitrate))
+    try:
+        return can.Bus(interface=cfg.interface, channel=cfg.channel, **kwargs)
+    except (can.CanError, OSError, ValueError, ImportError) as err:
+        raise BusFault(
+            f"expected to open CAN interface {cfg.interface!r} channel {cfg.channel!r}, got {type(err).__name__}: {err}"
+        ) from err
+
+
+@dataclass(frozen=True)
+class UnknownFrame:
+    """A received frame that was not understood (kept for the run directory)."""
+
+    timestamp: float
+    arbitration_id: int
+    dlc: int
+    data: bytes
+    reason: str
+
+
+class Transport:
+    """One node on the bus.
+
+    Args:
+        bus: an open bus; the transport owns it from now on and shuts it down in :meth:`close`.
+        accept: frame types this node handles; others count as unknown.
+        device_id: the hand's device id (two low id bits).
+        record: keep every frame sent and received (for the ``.asc`` log).
+        name: for log messages.
+    """
+
+    #: Unknown frames logged one by one before the log goes quiet (then every 1000th).
+    LOG_FIRST = 20
+    #: Unknown frames kept as samples.
+    KEEP_SAMPLES = 200
+
+    def __init__(
+        self,
+        bus: can.BusABC,
+        accept: Iterable[type] = HOST_ACCEPTS,
+        device_id: int = 0,
+        record: bool = True,
+        name: str = "host",
+    ) -> None:
+        self.bus = bus
+        self.accept = tuple(accept)
+        self.device_id = device_id
+        self.record = record
+        self.name = name
+        self.traffic: list[can.Message] = []
+        self.unknown_frames = 0
+        self.unknown_samples: list[UnknownFrame] = []
+        self.sent = 0
+        self.received = 0
+        self._closed = False
+
+    @classmethod
+    def from_config(cls, cfg: BusConfig, **kwargs: Any) -> "Transport":
+        return cls(open_bus(cfg), device_id=cfg.device_id, **kwargs)
+
+    # -- I/O -----------------------------------------------------------------
+
+    def send(self, msg: can.Message) -> None:
+        """Send one frame; a bus error becomes :class:`BusFault`."""
+        if self._closed:
+            raise BusFault(f"expected an open bus on {self.name}, got a closed one (frame {msg.arbitration_id:#05x})")
+        msg.timestamp = time.time()
+        msg.is_rx = False
+        try:
+            self.bus.send(msg)
+        except (can.CanError, OSError) as err:
+            raise BusFault(f"expected to send frame {msg.arbitration_id:#05x} on {self.name}, got {err}") from err
+        self.sent += 1
+        if self.record:
+            self.traffic.append(msg)
+
+    def poll(self, timeout: float | None) -> protocol.Frame | None:
+        """Next understood frame, or None when nothing usable arrived within ``timeout`` s.
+
+        Returns None also right after an unknown frame (counted), so callers
+        can re-check their deadlines.
+        """
+        try:
+            msg = self.bus.recv(timeout)
+        except (can.CanError, OSError) as err:
+            raise BusFault(f"expected to receive on {self.name}, got {err}") from err
+        if msg is None:
+            return None
+        return self._accept(msg)
+
+    def _accept(self, msg: can.Message) -> protocol.Frame | None:
+        self.received += 1
+        if self.record:
+            self.traffic.append(msg)
+        try:
+            frame = protocol.decode(msg, self.device_id)
+        except protocol.ProtocolError as err:
+            self._unknown(msg, str(err))
+            return None
+        if not isinstance(frame, self.accept):
+            self._unknown(msg, f"expected a frame for the {self.name} side, got {type(frame).__name__}")
+            return None
+        return frame
+
+    def read_available(self, limit: int = 256) -> list[protocol.Frame]:
+        """Every understood frame already queued (no waiting), at most ``limit`` reads."""
+        out: list[protocol.Frame] = []
+        for _ in range(limit):
+            try:
+                msg = self.bus.recv(0.0)
+            except (can.CanError, OSError) as err:
+                raise BusFault(f"expected to receive on {self.name}, got {err}") from err
+            if msg is None:
+                break
+            frame = self._accept(msg)
+            if frame is not None:
+                out.append(frame)
+        return out
+
+    def drain(self, max_frames: int = 1000) -> int:
+        """Discard what is queued (driver start-up: read until empty).  Returns the count."""
+        n = 0
+        while n < max_frames:
+            try:
+                msg = self.bus.recv(0.0)
+            except (can.CanError, OSError) as err:
+                raise BusFault(f"expected to receive on {self.name}, got {err}") from err
+            if msg is None:
+                break
+            n += 1
+        return n
+
+    def _unknown(self, msg: can.Message, reason: str) -> None:
+        self.unknown_frames += 1
+        if len(self.unknown_samples) < self.KEEP_SAMPLES:
+            self.unknown_samples.append(
+                UnknownFrame(msg.timestamp, msg.arbitration_id, msg.dlc, bytes(msg.data or b""), reason)
+            )
+        if self.unknown_frames <= self.LOG_FIRST or self.unknown_frames % 1000 == 0:
+            log.warning(
+                "%s: unknown frame #%d id=%#x dlc=%d data=%s: %s",
+                self.name,
+                self.unknown_frames,
+                msg.arbitration_id,
+                msg.dlc,
+                bytes(msg.data or b"").hex(),
+                reason,
+            )
+
+    # -- lifetime --------------------------------------------------------------
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    def close(self) -> None:
+        """Shut the bus down; safe to call twice."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self.bus.shutdown()
+        except Exception as err:  # closing must not mask the stop reason
+            log.error("%s: bus shutdown failed: %s", self.name, err)
+
+    def __enter__(self) -> "Transport":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def write_traffic(self, path: str | Path) -> Path:
+        """The recorded frames, in time order, as a python-can ``.asc`` log (atomic)."""
+        return write_asc(self.traffic, path)
+
+
+def write_asc(messages: list[can.Message], path: str | Path) -> Path:
+    """Write frames to ``path`` in Vector ASC format through ``can.ASCWriter``, atomically."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        writer = can.ASCWriter(tmp)
+        try:
+            for msg in sorted(messages, key=lambda m: m.timestamp):
+                writer.on_message_received(msg)
+        finally:
+            writer.stop()
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path

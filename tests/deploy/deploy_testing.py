@@ -1,0 +1,88 @@
+"""Helpers for the deploy tests: run the real loop against the simulated hand.
+
+The loop, the simulated hand and a monitor node that records every frame share
+a private ``virtual`` bus (threads of this process).
+"""
+
+from __future__ import annotations
+
+import itertools
+import os
+from dataclasses import dataclass, field
+
+import can
+import numpy as np
+
+from deploy import protocol
+from deploy.kinematics import HandModel
+from deploy.loop import DeployLoop, LoopConfig, RunResult
+from deploy.planner import LoadedPlanner
+from deploy.sim_hand import SimHand, SimParams
+from deploy.transport import Transport
+
+_channel_ids = itertools.count()
+
+
+def private_channel(tag: str = "t") -> str:
+    return f"deploy-test-{tag}-{os.getpid()}-{next(_channel_ids)}"
+
+
+def quick_config(**kw) -> LoopConfig:
+    """Loop settings for tests: a short rotation (1.5° out and back) and a watchdog
+    that tolerates a loaded CI machine (20 cycles, 60 ms) yet catches a silent hand."""
+    base = dict(axis=0, angle_deg=1.5, cycles=1, watchdog_cycles=20, startup_timeout_s=2.0)
+    base.update(kw)
+    return LoopConfig(**base)
+
+
+@dataclass
+class SimRun:
+    result: RunResult
+    sim: SimHand
+    transport: Transport
+    bus_frames: list[can.Message] = field(default_factory=list)
+
+
+def run_against_sim(
+    model: HandModel,
+    planner: LoadedPlanner,
+    cfg: LoopConfig,
+    sim_params: SimParams | None = None,
+    host_bus: can.BusABC | None = None,
+    channel: str | None = None,
+    before_run=None,
+) -> SimRun:
+    """The real loop on a virtual bus against the simulated hand; a monitor node records the bus."""
+    channel = channel or private_channel()
+    monitor = can.Bus(interface="virtual", channel=channel)
+    sim = SimHand(can.Bus(interface="virtual", channel=channel), model, sim_params or SimParams())
+    try:
+        transport = Transport(host_bus or can.Bus(interface="virtual", channel=channel))
+        with sim:
+            loop = DeployLoop(transport, planner, model, cfg)
+            if before_run is not None:
+                before_run(loop)
+            result = loop.run()
+        frames = []
+        while (msg := monitor.recv(0.0)) is not None:
+            frames.append(msg)
+    finally:
+        monitor.shutdown()
+        sim.stop()
+    assert sim.error is None, f"expected the simulated hand to run without error, got {sim.error!r}"
+    return SimRun(result, sim, transport, frames)
+
+
+def assert_safe_stop_last(run: SimRun) -> None:
+    """Zero torque on all four fingers, then servo off: the last frames the PC put on the bus,
+    and the last commands the hand received; the hand ends with servo off and zero duty."""
+    host = [m for m in run.bus_frames if protocol.is_host_to_hand(m)]
+    assert len(host) >= 5, f"expected at least 5 frames from the PC, got {len(host)}"
+    last = [protocol.decode(m) for m in host[-5:]]
+    expected = [protocol.TorqueCommand(f, (0, 0, 0, 0)) for f in range(4)] + [protocol.SystemOff()]
+    assert last == expected, f"expected zero torque x4 then servo off last on the bus, got {last}"
+    got = [r.frame for r in run.sim.received[-5:]]
+    assert got == expected, f"expected the hand to receive zero torque x4 then servo off last, got {got}"
+    assert not run.sim.servo_on, "expected the simulated hand to end with servo off"
+    assert np.all(run.sim.duty == 0), f"expected zero duty on the hand at the end, got {run.sim.duty}"
+    assert run.transport.closed, "expected the loop to close its bus"
