@@ -157,6 +157,7 @@ class RunResult:
     superseded_sets: int = 0
     max_tracking_error: float = 0.0
     final_tracking_error: float = float("nan")
+    final_fingertip_error_m: float = float("nan")
     unknown_frames: int = 0
     hand_info: protocol.HandInfo | None = None
     serial: str | None = None
@@ -452,6 +453,7 @@ class DeployLoop:
             if res.measured.shape[0]:
                 tips = np.stack([model.fingertips(r) for r in res.measured[:: max(1, len(res.measured) // 2000)]])
                 res.rotation_deg = np.array([rotation_about_axis(tips[0], p, cfg.axis) for p in tips])
+                last = res.measured[-1]
                 if math.isnan(res.final_tracking_error):
-                    last = res.measured[-1]
                     res.final_tracking_error = float(np.abs(goal[act_idx] - last[act_idx]).max())
+                res.final_fingertip_error_m = float(np.linalg.norm(model.fingertips(last) - model.fingertips(goal), axis=1).max())

@@ -113,6 +113,7 @@ def _info_dict(res: RunResult, cfg: LoopConfig, extra: dict[str, Any]) -> dict[s
             "final": float(rot[-1]) if rot.size else 0.0,
         },
         "final_tracking_error_rad": float(res.final_tracking_error),
+        "final_fingertip_error_mm": float(res.final_fingertip_error_m * 1e3),
         "total_planner_steps": cfg.total_steps,
         "unknown_frame_samples": [
             {"t": s.timestamp, "id": f"{s.arbitration_id:#x}", "dlc": s.dlc, "data": s.data.hex(), "reason": s.reason}

@@ -293,11 +293,12 @@ class TrackingMonitor:
 # --- safe stop ---------------------------------------------------------------
 
 
-def safe_stop(transport: "Transport", hardware_major: int = 4) -> list[str]:
+def safe_stop(transport: "Transport", hardware_major: int = 4, attempts: int = 2) -> list[str]:
     """Stop streaming, zero torque on all four fingers, servo off, then close the bus.
 
-    Each frame is tried even if an earlier one failed; the bus is closed in any
-    case.  Returns the errors met (empty when every frame went out).
+    Each frame is tried up to ``attempts`` times, and the next ones are sent even
+    if one failed; the bus is closed in any case.  Returns the errors met (empty
+    when every frame went out at the first try).
     """
     errors: list[str] = []
     frames = [protocol.encode_set_periods(0, 0, 0, transport.device_id)]
@@ -305,11 +306,13 @@ def safe_stop(transport: "Transport", hardware_major: int = 4) -> list[str]:
     frames.append(protocol.encode_system_off(transport.device_id))
     try:
         for msg in frames:
-            try:
-                transport.send(msg)
-            except Exception as err:  # keep going: the rest of the stop matters more
-                errors.append(f"{msg.arbitration_id:#05x}: {err}")
-                log.error("safe stop: could not send frame %#05x: %s", msg.arbitration_id, err)
+            for attempt in range(1, attempts + 1):
+                try:
+                    transport.send(msg)
+                    break
+                except Exception as err:  # keep going: the rest of the stop matters more
+                    errors.append(f"{msg.arbitration_id:#05x} (try {attempt}): {err}")
+                    log.error("safe stop: could not send frame %#05x (try %d): %s", msg.arbitration_id, attempt, err)
     finally:
         transport.close()
     return errors

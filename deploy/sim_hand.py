@@ -147,6 +147,8 @@ class SimHand:
 
     def stop(self) -> None:
         """Stop the thread and shut the bus down (idempotent)."""
+        if self.transport.closed:
+            return
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=2.0)
@@ -292,7 +294,7 @@ class SimHand:
             return can.Message(arbitration_id=0x0, is_error_frame=True, is_extended_id=False)
         if kind == 5:  # serial reply with non-ASCII bytes
             return can.Message(arbitration_id=0x220, data=b"\xff" * 8, is_extended_id=False)
-        return can.Message(arbitration_id=0x180, data=r, is_extended_id=False)  # a torque frame: not for the PC
+        return protocol.encode_set_periods(7, 7, 7)  # a PC -> hand command: understood, but not for the PC
 
     # -- frames in ------------------------------------------------------------------
 

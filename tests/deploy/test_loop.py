@@ -1,0 +1,233 @@
+"""The real loop against the simulated hand on a virtual bus: a short rotation, faults, stops."""
+
+from __future__ import annotations
+
+import json
+import threading
+
+import can
+import numpy as np
+import pytest
+import torch
+
+from deploy import protocol
+from deploy.kinematics import PLANNER_FINGERS, HandModel
+from deploy.loop import active_joints
+from deploy.outputs import SUMMARY_KEYS, write_run_dir
+from deploy.planner import LoadedPlanner, load_planner
+from deploy.safety import STOP_REASONS
+from deploy.sim_hand import SimParams
+from deploy.transport import Transport
+from deploy_testing import assert_safe_stop_last, private_channel, quick_config, run_against_sim
+
+
+def test_short_rotation_tracks_and_completes(model: HandModel, standin: LoadedPlanner, tmp_path):
+    cfg = quick_config(angle_deg=2.0)
+    run = run_against_sim(model, standin, cfg)
+    res = run.result
+    assert res.stop_reason == "completed", res.message
+    assert res.planner_steps == cfg.total_steps == 8
+    assert res.cycles >= cfg.settle_cycles + res.planner_steps
+    assert res.unknown_frames == 0
+    act = active_joints()
+    # the fingers followed the commanded joints all along, and ended on the last target
+    err = np.abs(res.commanded[:, act] - res.measured[:, act])
+    assert err.max() == pytest.approx(res.max_tracking_error)
+    assert res.max_tracking_error < 0.02, f"expected tracking within 0.02 rad, got {res.max_tracking_error:.4f}"
+    assert res.final_tracking_error <= cfg.reach_tol
+    # out by 2 degrees and back: the measured grasp turned and came back
+    peak = res.rotation_deg[np.argmax(np.abs(res.rotation_deg))]
+    assert 1.0 < peak < 2.5, f"expected a peak rotation near 2 degrees, got {peak:.2f}"
+    # back at the grasp: fingertips within a millimetre of the last target (the PD has no
+    # integral term: friction leaves up to reach_tol per joint); rotation back within a degree
+    assert res.final_fingertip_error_m < 1e-3
+    assert abs(res.rotation_deg[-1]) < 1.0
+    # the commanded target never moved more than the step bound per cycle
+    assert np.abs(np.diff(res.commanded, axis=0)).max() <= cfg.max_target_step + 1e-12
+    # every torque frame within the driver's per-joint duty limits
+    lim = np.asarray(protocol.PWM_LIMIT_PER_JOINT) / 1200
+    assert np.all(np.abs(res.torque) <= lim + 1e-12)
+    # the ring finger held still
+    ring = res.commanded[:, 8:12]
+    assert np.ptp(ring, axis=0).max() == 0.0
+    assert_safe_stop_last(run)
+    # the run directory
+    paths = write_run_dir(res, tmp_path, cfg, run.transport.traffic)
+    summary = json.loads(paths["summary"].read_text())
+    assert tuple(summary) == SUMMARY_KEYS and tuple(summary["loop_ms"]) == ("p50", "p99", "max")
+    assert summary["stop_reason"] == "completed" and summary["planner_steps"] == 8 and summary["cycles"] == res.cycles
+    assert 0.0 < summary["loop_ms"]["p50"] <= summary["loop_ms"]["p99"] <= summary["loop_ms"]["max"]
+    rows = np.loadtxt(paths["joints"], delimiter=",", skiprows=1)
+    assert rows.shape == (res.cycles, 49)
+    logged = list(can.ASCReader(str(paths["can"])))
+    assert len(logged) == len(run.transport.traffic) and logged[-1].arbitration_id == 0x104
+    assert paths["plot"].stat().st_size > 10_000
+
+
+def test_measured_feedback_without_lookahead(model: HandModel, standin: LoadedPlanner):
+    cfg = quick_config(planner_feedback="measured", lookahead=False)
+    run = run_against_sim(model, standin, cfg)
+    assert run.result.stop_reason == "completed", run.result.message
+    assert run.result.planner_steps == cfg.total_steps
+    assert_safe_stop_last(run)
+
+
+# fault -> (expected stop reason, sim params, loop config)
+FAULTS = {
+    "silent": ("watchdog", dict(fault="silent", fault_after_s=0.1), dict(angle_deg=5.0)),
+    "latency": ("watchdog", dict(fault="latency", fault_after_s=0.1, latency_ms=150.0), dict(angle_deg=5.0)),
+    "frozen_joint": ("tracking", dict(fault="frozen_joint", fault_after_s=0.05, frozen_joint=2), dict(axis=2, angle_deg=9.0)),
+    "garbage": ("completed", dict(fault="garbage", fault_after_s=0.05, garbage_per_cycle=3), dict(angle_deg=1.5)),
+}
+
+
+@pytest.mark.parametrize("fault", sorted(FAULTS))
+def test_fault_stops_with_reason_and_safe_frames(model: HandModel, standin: LoadedPlanner, fault: str):
+    reason, sim_kw, loop_kw = FAULTS[fault]
+    run = run_against_sim(model, standin, quick_config(**loop_kw), SimParams(**sim_kw))
+    res = run.result
+    assert res.stop_reason == reason, f"{fault}: expected {reason}, got {res.stop_reason}: {res.message}"
+    assert_safe_stop_last(run)
+    if fault == "garbage":
+        # every garbage frame that reached the loop before it stopped reading was counted
+        assert run.sim.garbage_sent > 10
+        last_read = max(m.timestamp for m in run.transport.traffic if m.is_rx)
+        garbage = [m for m in run.bus_frames if _is_garbage(m)]
+        assert len(garbage) == run.sim.garbage_sent
+        assert res.unknown_frames == sum(m.timestamp <= last_read for m in garbage) > 10
+    if fault in ("silent", "latency"):
+        assert "complete set of 4 position frames" in res.message
+    if fault == "frozen_joint":
+        assert "growing" in res.message and "joint 2" in res.message
+
+
+def _is_garbage(msg: can.Message) -> bool:
+    try:
+        return protocol.decode(msg) == protocol.SetPeriods(7, 7, 7)  # the garbage's PC -> hand frame
+    except protocol.ProtocolError:
+        return True
+
+
+def test_small_latency_is_tolerated(model: HandModel, standin: LoadedPlanner):
+    run = run_against_sim(model, standin, quick_config(), SimParams(fault="latency", fault_after_s=0.05, latency_ms=2.0))
+    assert run.result.stop_reason == "completed", run.result.message
+    assert_safe_stop_last(run)
+
+
+class _NaNPlanner(torch.nn.Module):
+    def __init__(self):
+        super().__init__()
+        self.register_buffer("input_lower", torch.full((3, 3), -1.0, dtype=torch.float64))
+        self.register_buffer("input_upper", torch.full((3, 3), 1.0, dtype=torch.float64))
+
+    def forward(self, x: torch.Tensor, axis: int, sense: int) -> tuple[torch.Tensor, torch.Tensor]:
+        return x, torch.full((x.shape[0], 3, 4), float("nan"), dtype=x.dtype)
+
+
+class _BeyondLimits(torch.nn.Module):
+    def __init__(self, upper: torch.Tensor):
+        super().__init__()
+        self.register_buffer("input_lower", torch.full((3, 3), -1.0, dtype=torch.float64))
+        self.register_buffer("input_upper", torch.full((3, 3), 1.0, dtype=torch.float64))
+        self.register_buffer("upper", upper)
+
+    def forward(self, x: torch.Tensor, axis: int, sense: int) -> tuple[torch.Tensor, torch.Tensor]:
+        return x, (self.upper + 0.2).expand(x.shape[0], 3, 4).to(x.dtype)
+
+
+def _scripted(module: torch.nn.Module, tmp_path, name: str) -> LoadedPlanner:
+    path = tmp_path / name
+    torch.jit.save(torch.jit.script(module), str(path))
+    return load_planner(path)
+
+
+def test_nan_planner_stops(model: HandModel, tmp_path):
+    run = run_against_sim(model, _scripted(_NaNPlanner(), tmp_path, "nan.pt"), quick_config())
+    assert run.result.stop_reason == "planner" and "finite planner outputs" in run.result.message
+    assert run.result.planner_steps == 0
+    assert_safe_stop_last(run)
+
+
+def test_input_outside_training_range_stops(model: HandModel, standin_path, tmp_path):
+    narrow = torch.jit.load(str(standin_path))
+    narrow.input_upper.copy_(narrow.input_lower + 0.001)  # a planner that saw almost nothing
+    torch.jit.save(narrow, str(tmp_path / "narrow.pt"))
+    run = run_against_sim(model, load_planner(tmp_path / "narrow.pt"), quick_config())
+    assert run.result.stop_reason == "planner" and "training range" in run.result.message
+    assert_safe_stop_last(run)
+
+
+def test_target_beyond_limits_stops(model: HandModel, tmp_path):
+    upper = torch.tensor(np.stack([model.upper[4 * f : 4 * f + 4] for f in PLANNER_FINGERS]))
+    run = run_against_sim(model, _scripted(_BeyondLimits(upper), tmp_path, "lim.pt"), quick_config())
+    assert run.result.stop_reason == "limit" and "planner target of joint" in run.result.message
+    assert_safe_stop_last(run)
+
+
+def test_operator_request_stop(model: HandModel, standin: LoadedPlanner):
+    def arm(loop):
+        threading.Thread(target=lambda: loop.started.wait(5) and threading.Timer(0.1, loop.request_stop).start()).start()
+
+    run = run_against_sim(model, standin, quick_config(angle_deg=8.0), before_run=arm)
+    assert run.result.stop_reason == "operator" and run.result.cycles > 0
+    assert_safe_stop_last(run)
+
+
+def test_ctrl_c_in_the_loop(model: HandModel, standin: LoadedPlanner):
+    import _thread
+
+    def arm(loop):
+        threading.Thread(target=lambda: loop.started.wait(5) and threading.Timer(0.1, _thread.interrupt_main).start()).start()
+
+    run = run_against_sim(model, standin, quick_config(angle_deg=8.0), before_run=arm)
+    assert run.result.stop_reason == "operator" and run.result.message == "Ctrl-C"
+    assert_safe_stop_last(run)
+
+
+class _FailOnce(can.BusABC):
+    """A virtual bus whose n-th send fails once (a transmit error in the middle of the run)."""
+
+    def __init__(self, channel: str, fail_at: int):
+        super().__init__(channel=channel)
+        self.inner = can.Bus(interface="virtual", channel=channel)
+        self.n, self.fail_at = 0, fail_at
+
+    def send(self, msg, timeout=None):
+        self.n += 1
+        if self.n == self.fail_at:
+            raise can.CanOperationError("transmit error counter overflow")
+        self.inner.send(msg)
+
+    def _recv_internal(self, timeout):
+        return self.inner.recv(timeout), False
+
+    def shutdown(self):
+        self.inner.shutdown()
+        super().shutdown()
+
+
+def test_bus_error_stops(model: HandModel, standin: LoadedPlanner):
+    ch = private_channel("be")
+    run = run_against_sim(model, standin, quick_config(angle_deg=5.0), host_bus=_FailOnce(ch, fail_at=200), channel=ch)
+    assert run.result.stop_reason == "bus_error" and "transmit error counter overflow" in run.result.message
+    assert_safe_stop_last(run)
+
+
+def test_no_hand_on_the_bus(model: HandModel, standin: LoadedPlanner):
+    from deploy.loop import DeployLoop
+
+    ch = private_channel("none")
+    monitor = can.Bus(interface="virtual", channel=ch)
+    try:
+        loop = DeployLoop(Transport(can.Bus(interface="virtual", channel=ch)), standin, model, quick_config(startup_timeout_s=0.1))
+        res = loop.run()
+        frames = [protocol.decode(m) for m in iter(lambda: monitor.recv(0.0), None)]
+    finally:
+        monitor.shutdown()
+    assert res.stop_reason == "bus_error" and "hand information and serial number" in res.message
+    assert res.cycles == 0
+    assert frames[-5:] == [protocol.TorqueCommand(f, (0, 0, 0, 0)) for f in range(4)] + [protocol.SystemOff()]
+
+
+def test_stop_reasons_are_the_contract():
+    assert STOP_REASONS == ("completed", "watchdog", "limit", "planner", "tracking", "operator", "bus_error")
