@@ -21,9 +21,11 @@ from torch import Tensor, nn
 
 from ..model import ANFIS
 
-__all__ = ["ANFISPlanner", "AXES", "PP_KEYS", "pp_key"]
+__all__ = ["ANFISPlanner", "AXES", "PP_FRAMES", "PP_KEYS", "pp_key", "pp_origin"]
 
 AXES = ("X", "Y", "Z")
+#: frames the PP inputs can be expressed in (origin subtracted from every fingertip)
+PP_FRAMES = ("palm", "centroid", "thumb")
 #: PP bank order: key = 2 * axis + (sense > 0)
 PP_KEYS = tuple(f"{a}{s}" for a in AXES for s in ("-", "+"))
 N_FINGERS = 3
@@ -35,6 +37,22 @@ def pp_key(axis: int, sense: int) -> int:
     if axis not in (0, 1, 2) or sense not in (-1, 1):
         raise ValueError(f"expected axis in (0, 1, 2) and sense in (-1, 1), got {axis} and {sense}")
     return 2 * axis + (1 if sense > 0 else 0)
+
+
+def pp_origin(fingertips: Tensor, frame: str) -> Tensor:
+    """Origin of the PP input frame: ``(B, F, 3) -> (B, 1, 3)``.
+
+    ``palm``: the palm frame itself (zero); ``centroid``: the contact centroid (the
+    pivot of the analytical planner's rotation by default); ``thumb``: the thumb
+    tip (the paper's reference origin).
+    """
+    if frame == "palm":
+        return torch.zeros_like(fingertips[:, :1])
+    if frame == "centroid":
+        return fingertips.mean(1, keepdim=True)
+    if frame == "thumb":
+        return fingertips[:, 1:2]
+    raise ValueError(f"expected pp_frame in {PP_FRAMES}, got {frame!r}")
 
 
 def _stack_banks(banks: List[ANFIS]) -> ANFIS:
@@ -67,6 +85,11 @@ class ANFISPlanner(nn.Module):
         ik_bank: 12 systems; system ``4 f + j`` predicts joint ``j`` of finger ``f``.
         pp_residual: the PP systems predict the displacement ``P_k+1 - P_k`` (added
             back here) rather than ``P_k+1`` itself.
+        pp_frame: frame of the PP inputs (:data:`PP_FRAMES`): fingertips relative to
+            the palm origin, the contact centroid or the thumb tip.  A rigid rotation
+            about an axis through the pivot moves each fingertip by ``(R - I)(p - o)``,
+            linear in ``p - o``: in the pivot's frame one first-order Sugeno system
+            per coordinate can represent it, independently of where the grasp is.
         input_lower, input_upper: ``(F, 3)`` fingertip range of the training data.
 
     Attributes ``input_lower`` / ``input_upper`` travel with the scripted file so a
@@ -75,7 +98,7 @@ class ANFISPlanner(nn.Module):
     """
 
     def __init__(self, pp_banks: List[ANFIS], ik_bank: ANFIS, pp_residual: bool,
-                 input_lower: Tensor, input_upper: Tensor) -> None:
+                 input_lower: Tensor, input_upper: Tensor, pp_frame: str = "palm") -> None:
         super().__init__()
         if len(pp_banks) != len(PP_KEYS):
             raise ValueError(f"expected {len(PP_KEYS)} PP banks ({', '.join(PP_KEYS)}), got {len(pp_banks)}")
@@ -90,7 +113,10 @@ class ANFISPlanner(nn.Module):
                 raise ValueError(f"expected {name} of shape (3, 3), got {tuple(t.shape)}")
         self.pp = _stack_banks(pp_banks)
         self.ik = _stack_banks([ik_bank])
+        if pp_frame not in PP_FRAMES:
+            raise ValueError(f"expected pp_frame in {PP_FRAMES}, got {pp_frame!r}")
         self.pp_residual = pp_residual
+        self.pp_frame_code = PP_FRAMES.index(pp_frame)
         self.n_pp = 9
         dtype = self.pp.consequent.theta.dtype
         self.register_buffer("pp_finger", torch.arange(len(PP_KEYS) * 9) % 9 // 3)  # (6 * 9,)
@@ -107,10 +133,17 @@ class ANFISPlanner(nn.Module):
                              + str(axis) + " and " + str(sense))
         key = 2 * axis + (1 if sense > 0 else 0)
         b = fingertips.size(0)
-        pp_out = self.pp(fingertips.index_select(1, self.pp_finger))  # (B, 6 * 9)
+        rel = fingertips
+        if self.pp_frame_code == 1:
+            rel = fingertips - fingertips.mean(1, keepdim=True)
+        elif self.pp_frame_code == 2:
+            rel = fingertips - fingertips[:, 1:2]
+        pp_out = self.pp(rel.index_select(1, self.pp_finger))  # (B, 6 * 9)
         nxt = pp_out.narrow(1, key * self.n_pp, self.n_pp).reshape(b, 3, 3)  # (B, F, 3)
         if self.pp_residual:
             nxt = nxt + fingertips
+        elif self.pp_frame_code != 0:
+            nxt = nxt + (fingertips - rel)
         joints = self.ik(nxt.index_select(1, self.ik_finger)).reshape(b, 3, 4)  # (B, F, J)
         return nxt, joints
 

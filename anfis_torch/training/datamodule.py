@@ -7,9 +7,11 @@ Banks (DESIGN §5):
   to coordinate ``c`` of its next position (or of its displacement when
   ``pp_residual``), trained on that axis and sense's samples only.
 
-Leave-one-object-out: the test object is held out entirely; ``val_fraction`` of
-the remaining sequences (whole sequences, seeded) are the validation
-("checking") data that pick each system's best epoch.
+Leave-one-object-out: the test object is held out entirely.  Validation data
+(``val_source``): the held-out object itself, watched epoch by epoch but never
+used to choose parameters (default); or ``val_fraction`` of the training
+sequences (whole sequences, seeded), MATLAB's checking data, which can pick
+each system's best epoch (``model.select_on=val``); or none.
 """
 
 from __future__ import annotations
@@ -30,7 +32,7 @@ from torch.utils.data import DataLoader, Dataset as TorchDataset
 from ..data.clean import clean_outliers
 from ..data.dataset import Dataset, load_dataset, split_leave_one_object_out
 from ..data.generate import GeneratorSettings, generate_dataset
-from ..planner import AXES
+from ..planner import AXES, pp_origin
 from .evaluation import IK_NAMES, PP_NAMES
 
 __all__ = ["RotationDataModule", "bank_name", "BANK_NAMES", "cached_dataset", "bank_arrays"]
@@ -49,8 +51,14 @@ _IK_FINGER = np.arange(12) // 4
 
 
 def cached_dataset(cache_dir: Path, seed: int, sequences_per_axis: int = 5,
-                   clean: bool = True, progress: bool = False) -> Tuple[Dataset, Path]:
-    """The generated data set for these settings, from the cache or made (and cached) now."""
+                   clean: str = "run", progress: bool = False) -> Tuple[Dataset, Path]:
+    """The generated data set for these settings, from the cache or made (and cached) now.
+
+    ``clean``: box-whisker outlier replacement with quartiles per ``"run"`` (default)
+    or over the whole ``"dataset"``, or ``"none"``.
+    """
+    if clean not in ("run", "dataset", "none"):
+        raise ValueError(f"expected clean 'run', 'dataset' or 'none', got {clean!r}")
     settings = GeneratorSettings(sequences_per_axis=sequences_per_axis)
     key = json.dumps({"settings": settings.to_dict(), "seed": seed, "clean": clean}, sort_keys=True,
                      default=str)
@@ -60,20 +68,27 @@ def cached_dataset(cache_dir: Path, seed: int, sequences_per_axis: int = 5,
         return load_dataset(path), path
     log.info("generating the data set (%s): not in the cache", path)
     ds = generate_dataset(settings, seed=seed, progress=progress)
-    if clean:
-        ds, _ = clean_outliers(ds)
+    if clean != "none":
+        ds, _ = clean_outliers(ds, scope=clean)
     ds.save(path)
     return ds, path
 
 
-def bank_arrays(ds: Dataset, pp_residual: bool) -> Dict[str, Tuple[np.ndarray, np.ndarray]]:
-    """``{bank: (x (N_b, S, 3), y (N_b, S))}`` for the IK bank and the six PP banks."""
+def bank_arrays(ds: Dataset, pp_residual: bool, pp_frame: str = "palm"
+                ) -> Dict[str, Tuple[np.ndarray, np.ndarray]]:
+    """``{bank: (x (N_b, S, 3), y (N_b, S))}`` for the IK bank and the six PP banks.
+
+    PP inputs are the fingertips in ``pp_frame`` (see :func:`pp_origin`); targets
+    the displacement (``pp_residual``) or the next fingertip in that frame.
+    """
     out = {"ik": (ds.p_k[:, _IK_FINGER], ds.q_k.reshape(len(ds), 12))}
+    origin = pp_origin(torch.as_tensor(ds.p_k), pp_frame).numpy()  # (N, 1, 3)
+    rel = ds.p_k - origin
     for a in range(3):
         for s in (-1, 1):
             m = (ds.axis == a) & (ds.sense == s)
-            target = ds.p_next[m] - ds.p_k[m] if pp_residual else ds.p_next[m]
-            out[bank_name(a, s)] = (ds.p_k[m][:, _PP_FINGER], target.reshape(-1, 9))
+            target = ds.p_next[m] - ds.p_k[m] if pp_residual else ds.p_next[m] - origin[m]
+            out[bank_name(a, s)] = (rel[m][:, _PP_FINGER], target.reshape(-1, 9))
     return out
 
 
@@ -103,17 +118,25 @@ class RotationDataModule(L.LightningDataModule):
         cache_dir: where generated data sets are cached.
         seed: generator and validation-split seed.
         sequences_per_axis: initial grasps per object and axis (paper: 5).
-        val_fraction: share of training sequences used as validation data.
+        val_source: ``"test_object"``, ``"sequences"`` or ``"none"``.
+        val_fraction: share of training sequences held out when ``val_source="sequences"``.
+        clean: box-whisker outlier replacement on the generated data (paper §3) with
+            quartiles per ``"run"`` (default), over the whole ``"dataset"``, or ``"none"``.
+            Dataset-wide quartiles flag the tails of the workspace, not glitches, and
+            replacing them breaks ``FK(q) = p`` in those samples.
         pp_residual: PP targets are ``P_k+1 - P_k``.
+        pp_frame: frame of the PP inputs: ``palm``, ``centroid`` or ``thumb``.
         chunk: samples per chunk for the streamed passes.
         dtype: ``"float64"`` or ``"float32"``.
     """
 
     def __init__(self, test_object: str | int = "box", path: Optional[str] = None,
                  cache_dir: str = "data_cache", seed: int = 0, sequences_per_axis: int = 5,
-                 val_fraction: float = 0.2, pp_residual: bool = True, chunk: int = 2048,
+                 val_source: str = "test_object", val_fraction: float = 0.2, clean: str = "none", pp_residual: bool = True, pp_frame: str = "centroid", chunk: int = 2048,
                  dtype: str = "float64") -> None:
         super().__init__()
+        if val_source not in ("test_object", "sequences", "none"):
+            raise ValueError(f"expected val_source 'test_object', 'sequences' or 'none', got {val_source!r}")
         if not 0.0 <= val_fraction < 1.0:
             raise ValueError(f"expected 0 <= val_fraction < 1, got {val_fraction}")
         self.test_object = test_object
@@ -121,8 +144,11 @@ class RotationDataModule(L.LightningDataModule):
         self.cache_dir = cache_dir
         self.seed = seed
         self.sequences_per_axis = sequences_per_axis
+        self.val_source = val_source
         self.val_fraction = val_fraction
+        self.clean = clean
         self.pp_residual = pp_residual
+        self.pp_frame = pp_frame
         self.chunk = chunk
         self.dtype = {"float64": torch.float64, "float32": torch.float32}[dtype]
         self.dataset: Optional[Dataset] = None
@@ -136,15 +162,17 @@ class RotationDataModule(L.LightningDataModule):
             self.dataset, self.dataset_path = load_dataset(self.path), Path(self.path)
         else:
             self.dataset, self.dataset_path = cached_dataset(Path(self.cache_dir), self.seed,
-                                                             self.sequences_per_axis)
+                                                             self.sequences_per_axis, self.clean)
         train_all, self.test = split_leave_one_object_out(self.dataset, self.test_object)
         self.train, self.val = self._split_val(train_all)
-        self.arrays = {split: self._tensors(bank_arrays(ds, self.pp_residual))
+        self.arrays = {split: self._tensors(bank_arrays(ds, self.pp_residual, self.pp_frame))
                        for split, ds in (("train", self.train), ("val", self.val), ("test", self.test))
                        if ds is not None and len(ds)}
 
     def _split_val(self, ds: Dataset) -> Tuple[Dataset, Optional[Dataset]]:
-        if self.val_fraction == 0:
+        if self.val_source == "test_object":
+            return ds, self.test
+        if self.val_source == "none" or self.val_fraction == 0:
             return ds, None
         seqs = np.unique(ds.sequence)
         rng = np.random.default_rng(self.seed)

@@ -37,6 +37,9 @@ class HybridANFISModule(L.LightningModule):
         scaled: range-scaled premise coordinates (``None``: Adam yes, Jang no).
         ridge, solver: consequent least squares.
         restore: ``"best"`` or ``"last"``.
+        select_on: what picks each system's best epoch: ``"train"`` error (MATLAB's
+            ``fis``) or ``"val"`` error (MATLAB's ``chkFIS``; use with validation
+            sequences, never with the held-out object).
         dtype: ``"float64"`` or ``"float32"``.
 
     Call :meth:`build` with the bank layout (``{name: (S, D, system_names)}``)
@@ -45,8 +48,11 @@ class HybridANFISModule(L.LightningModule):
 
     def __init__(self, n_mfs: int = 2, mf: str = "gbell", order: int = 1, optimizer: str = "adam",
                  lr: Optional[float] = None, scaled: Optional[bool] = None, ridge: float = 1e-10,
-                 solver: str = "cholesky", restore: str = "best", dtype: str = "float64") -> None:
+                 solver: str = "cholesky", restore: str = "best", select_on: str = "train",
+                 dtype: str = "float64") -> None:
         super().__init__()
+        if select_on not in ("train", "val"):
+            raise ValueError(f"expected select_on 'train' or 'val', got {select_on!r}")
         self.save_hyperparameters()
         self.automatic_optimization = False
         self.banks = nn.ModuleDict()
@@ -57,6 +63,7 @@ class HybridANFISModule(L.LightningModule):
         self._n_train: Dict[str, int] = {}
         self._n_val: Dict[str, int] = {}
         self.histories: Dict[str, History] = {}
+        self.val_rmse: Dict[str, List[Tensor]] = {}
 
     @property
     def torch_dtype(self) -> torch.dtype:
@@ -127,11 +134,13 @@ class HybridANFISModule(L.LightningModule):
             val = None
             if self._n_val.get(name):
                 val = (self._val_sse[name] / self._n_val[name]).sqrt()
-            learner.record(train, val)
+            learner.record(train, val if self.hparams.select_on == "val" else None)
             for s, sys_name in enumerate(self.system_names[name]):
                 logs[f"train/rmse/{name}/{sys_name}"] = float(train[s])
                 if val is not None:
                     logs[f"val/rmse/{name}/{sys_name}"] = float(val[s])
+            if val is not None:
+                self.val_rmse.setdefault(name, []).append(val.detach().cpu())
             logs[f"train/rmse_mean/{name}"] = float(train.mean())
             if val is not None:
                 logs[f"val/rmse_mean/{name}"] = float(val.mean())

@@ -38,7 +38,8 @@ def build_planner(module: HybridANFISModule, dm: RotationDataModule) -> ANFISPla
     lo, hi = dm.input_range()
     pp = [module.banks[name] for name in BANK_NAMES[1:]]
     dtype = module.torch_dtype
-    return ANFISPlanner(pp, module.banks["ik"], dm.pp_residual, lo.to(dtype), hi.to(dtype))
+    return ANFISPlanner(pp, module.banks["ik"], dm.pp_residual, lo.to(dtype), hi.to(dtype),
+                        pp_frame=dm.pp_frame)
 
 
 def _grasps_per_axis(dm: RotationDataModule, max_grasps: int) -> Dict[int, tuple]:
@@ -109,14 +110,14 @@ def run(cfg: DictConfig) -> dict:
         "split": {"test_object": str(dm.test.object_names[int(dm.test.object[0])]) if len(dm.test) else str(dm.test_object),
                   "n_train": int(len(dm.train) + (len(dm.val) if dm.val is not None else 0)),
                   "n_test": int(len(dm.test)),
-                  "n_fit": int(len(dm.train)), "n_val": int(len(dm.val) if dm.val is not None else 0)},
+                  "n_fit": int(len(dm.train)), "validation": dm.val_source},
         **one_step,
         "closed_loop": loop,
         "train_seconds": train_seconds,
         "planner": "planner.pt",
         "model": {"n_mfs": int(cfg.model.n_mfs), "mf": str(cfg.model.mf), "order": int(cfg.model.order),
                   "optimizer": str(cfg.model.optimizer), "epochs": int(cfg.trainer.max_epochs),
-                  "rules": int(cfg.model.n_mfs) ** 3, "pp_residual": bool(dm.pp_residual)},
+                  "rules": int(cfg.model.n_mfs) ** 3, "pp_residual": bool(dm.pp_residual), "pp_frame": dm.pp_frame},
         "best_epoch": {k: h.best_epoch.tolist() for k, h in module.histories.items()},
         "dataset": {"path": str(dm.dataset_path), "counts": {"total": int(len(dm.dataset))}},
         "planner_input_range": {"lower": planner.input_lower.tolist(), "upper": planner.input_upper.tolist()},

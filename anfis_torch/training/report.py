@@ -25,7 +25,7 @@ def write_report_md(report: dict, path: Path) -> None:
         "# anfis-torch run report",
         "",
         f"Held-out object: **{sp['test_object']}** ({sp['n_test']} samples); training objects: "
-        f"{sp['n_train']} samples ({sp['n_fit']} fit, {sp['n_val']} validation). "
+        f"{sp['n_train']} samples ({sp['n_fit']} fitted; validation data: {sp['validation']}). "
         f"Training time {report['train_seconds']:.1f} s. Model: {report['model']}.",
         "",
         "## One-step errors on the held-out object (paper Table 3 form)",

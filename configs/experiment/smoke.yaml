@@ -2,7 +2,6 @@
 # A shrunk run for tests and a quick look: few grasps, few epochs.
 data:
   sequences_per_axis: 1
-  val_fraction: 0.0
 trainer:
   max_epochs: 3
   enable_progress_bar: false
