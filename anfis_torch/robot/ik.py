@@ -165,27 +165,6 @@ def dls_ik_tensor(
     return q, p, r, it
 
 
-_SCRIPTED: dict[str, object] = {}
-
-
-def scripted(name: str):
-    """TorchScript version of a tensor-only function of this package, compiled on first use.
-
-    Scripting removes most of the Python overhead per op, which dominates at batch 1.
-    """
-    fn = _SCRIPTED.get(name)
-    if fn is None:
-        fn = torch.jit.script(globals()[name] if name in globals() else _lookup(name))
-        _SCRIPTED[name] = fn
-    return fn
-
-
-def _lookup(name: str):
-    from . import planner
-
-    return getattr(planner, name)
-
-
 def solve_ik(
     params: FingerParams,
     target: torch.Tensor,
@@ -219,7 +198,7 @@ def solve_ik(
     if q0.shape != (target.shape[0], n_f, n_j):
         raise ValueError(f"expected q0 of shape ({target.shape[0]}, {n_f}, {n_j}), got {tuple(q0.shape)}")
     with torch.inference_mode():
-        q, p, _, iters = scripted("dls_ik_tensor")(
+        q, p, _, iters = dls_ik_tensor(
             target,
             q0,
             q_rest,

@@ -22,7 +22,7 @@ from enum import IntEnum
 import torch
 
 from .hand import FINGERS, TIP_RADIUS, AllegroHand
-from .ik import IKSettings, dls_ik_tensor, scripted
+from .ik import IKSettings, dls_ik_tensor
 
 __all__ = [
     "AXES",
@@ -328,12 +328,13 @@ class AnalyticalPlanner:
         """
         s = self.settings
         h = self.hand
-        with torch.no_grad():
+        with torch.inference_mode():
             _, tip_rot = h.tip_pose_f(q)
-            return scripted("check_tensor")(
+            reason = check_tensor(
                 p, q, tip_rot, residual, area0, h.lower_f, h.upper_f, self._pad, self._palm_c, self._palm_h,
                 s.ik_tol, s.joint_margin, self._cos_cone, s.min_area_ratio, self._min_dist, TIP_RADIUS,
             )  # fmt: skip
+        return reason.clone()
 
     # ------------------------------------------------------------------ one step
     def targets(self, p: torch.Tensor, axis: torch.Tensor, sense: torch.Tensor) -> torch.Tensor:
@@ -372,7 +373,7 @@ class AnalyticalPlanner:
         s = self.settings
         ik = s.ik
         h = self.hand
-        return scripted("planner_step_tensor")(
+        return planner_step_tensor(
             p, q, axis_t, sense_t, area0, h.q_rest_f, h.lower_f, h.upper_f, *h.params.astuple(),
             self._pad, self._palm_c, self._palm_h, self._step, s.pivot == "thumb",
             s.ik_tol, s.joint_margin, self._cos_cone, s.min_area_ratio, self._min_dist, TIP_RADIUS,

@@ -1,0 +1,191 @@
+"""Data set: generation (counts, determinism, p -> q function), IO, CSV, cleaning, split."""
+
+from __future__ import annotations
+
+import json
+import zipfile
+
+import numpy as np
+import pytest
+import torch
+
+from anfis_torch.data import (
+    DEFAULT_OBJECTS,
+    Dataset,
+    DatasetFormatError,
+    GeneratorSettings,
+    clean_outliers,
+    generate_dataset,
+    load_dataset,
+    split_leave_one_object_out,
+    variable_names,
+)
+from anfis_torch.robot import AllegroHand, StopReason
+
+
+@pytest.fixture(scope="module")
+def hand() -> AllegroHand:
+    return AllegroHand()
+
+
+@pytest.fixture(scope="module")
+def small(hand: AllegroHand) -> Dataset:
+    settings = GeneratorSettings(objects=DEFAULT_OBJECTS[:2], sequences_per_axis=1)
+    return generate_dataset(settings, seed=3, hand=hand)
+
+
+@pytest.fixture(scope="module")
+def full(hand: AllegroHand) -> Dataset:
+    return generate_dataset(seed=0, hand=hand)
+
+
+def test_full_dataset_counts_and_stop_reasons(full: Dataset):
+    c = full.counts()
+    assert full.n_sequences == 60 and len(c["runs"]) == 120
+    assert c["total"] == len(full) == sum(r["samples"] for r in c["runs"])
+    assert len(full) > 4000  # realistic checks stop many runs before theta_max (the paper: ~9000)
+    assert sum(c["per_object"].values()) == len(full)
+    for r in c["runs"]:
+        assert r["stop_reason"] != "accepted" and r["samples"] == r["steps"]
+    # 5 sequences per object and axis
+    for o in range(4):
+        for a in range(3):
+            assert int(((full.seq_object == o) & (full.seq_axis == a)).sum()) == 5
+    assert full.metadata["counts"]["total"] == len(full)
+
+
+def test_samples_chain_and_match_kinematics(hand: AllegroHand, full: Dataset):
+    for rows in full.runs()[:40]:
+        assert np.array_equal(full.step[rows], np.arange(len(rows)))
+        np.testing.assert_array_equal(full.p_next[rows[:-1]], full.p_k[rows[1:]])
+        np.testing.assert_array_equal(full.q_next[rows[:-1]], full.q_k[rows[1:]])
+        s = full.sequence[rows[0]]
+        np.testing.assert_array_equal(full.p_k[rows[0]], full.seq_p0[s])
+    tips = hand.fingertips_f(torch.from_numpy(full.q_k)).numpy()
+    np.testing.assert_allclose(tips, full.p_k, atol=1e-12)
+    np.testing.assert_allclose(full.angle, full.sense * full.step * 0.5)
+
+
+def test_joints_are_a_function_of_the_fingertips(hand: AllegroHand, full: Dataset):
+    # a cold IK from the rest posture reproduces the planner's warm-started joints
+    res = hand.ik(torch.from_numpy(full.p_k))
+    same = (res.q.numpy() - full.q_k).__abs__().max(-1) < 1e-4  # (N, F)
+    assert same.mean() >= 0.99, f"expected >= 99 % of (sample, finger) equal, got {same.mean():.4f}"
+
+
+def test_generation_is_deterministic(hand: AllegroHand, small: Dataset):
+    again = generate_dataset(GeneratorSettings(objects=DEFAULT_OBJECTS[:2], sequences_per_axis=1), seed=3, hand=hand)
+    for name in ("object", "sequence", "axis", "sense", "step", "p_k", "q_next", "seq_q0", "seq_reason"):
+        np.testing.assert_array_equal(getattr(again, name), getattr(small, name))
+    other = generate_dataset(GeneratorSettings(objects=DEFAULT_OBJECTS[:2], sequences_per_axis=1), seed=4, hand=hand)
+    assert not np.array_equal(other.seq_p0, small.seq_p0)
+
+
+def test_save_load_roundtrip(tmp_path, small: Dataset):
+    path = small.save(tmp_path / "d.npz")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["d.json", "d.npz"]  # no temp files left
+    back = load_dataset(path)
+    for name in ("object", "p_k", "p_next", "q_k", "q_next", "angle", "seq_p0", "seq_rot", "seq_reason"):
+        np.testing.assert_array_equal(getattr(back, name), getattr(small, name))
+    assert back.object_names == small.object_names
+    assert back.metadata["seed"] == 3 and back.metadata["settings"]["sequences_per_axis"] == 1
+    meta = json.loads((tmp_path / "d.json").read_text())
+    assert meta["schema"] == "anfis-torch/allegro-rotations" and "versions" in meta and "counts" in meta
+
+
+def test_load_errors(tmp_path, small: Dataset):
+    path = small.save(tmp_path / "d.npz")
+    raw = path.read_bytes()
+    (tmp_path / "cut.npz").write_bytes(raw[: len(raw) // 2])
+    with pytest.raises(DatasetFormatError, match="truncated or not an npz"):
+        load_dataset(tmp_path / "cut.npz")
+    np.savez(tmp_path / "foreign.npz", x=np.zeros(3))
+    with pytest.raises(DatasetFormatError, match="expected schema anfis-torch/allegro-rotations@1, got no schema tag"):
+        load_dataset(tmp_path / "foreign.npz")
+    with np.load(path) as npz:
+        arrays = {k: npz[k] for k in npz.files if k != "q_next"}
+    np.savez(tmp_path / "missing.npz", **arrays)
+    with pytest.raises(DatasetFormatError, match=r"missing \['q_next'\]"):
+        load_dataset(tmp_path / "missing.npz")
+    with pytest.raises(FileNotFoundError, match="expected a data set file"):
+        load_dataset(tmp_path / "none.npz")
+    assert zipfile.is_zipfile(path)
+
+
+def test_csv_export(tmp_path, small: Dataset):
+    path = small.to_csv(tmp_path / "d.csv")
+    lines = path.read_text().splitlines()
+    assert len(lines) == len(small) + 1
+    header = lines[0].split(",")
+    assert header[:7] == ["object_id", "object", "sequence", "axis", "sense", "step", "angle_deg"]
+    assert len(header) == 7 + 42 and "q_next_f2_q4" in header and "p_k_f1_x" in header
+    row = lines[1].split(",")
+    assert row[1] == small.object_names[small.object[0]]
+    np.testing.assert_allclose(float(row[header.index("p_k_f3_z")]), small.p_k[0, 2, 2], rtol=1e-9)
+
+
+def _toy(values: np.ndarray) -> Dataset:
+    """One run of len(values) samples whose p_k.f1.x is ``values``, everything else smooth."""
+    n = len(values)
+    t = np.linspace(0.0, 1.0, n)
+    base = np.broadcast_to(t[:, None, None], (n, 3, 3)).copy()
+    p_k = base.copy()
+    p_k[:, 0, 0] = values
+    qs = np.broadcast_to(t[:, None, None], (n, 3, 4)).copy()
+    z = np.zeros(n, dtype=np.int64)
+    return Dataset(
+        object=z, sequence=z, axis=z, sense=z + 1, step=np.arange(n), angle=np.arange(n) * 0.5,
+        p_k=p_k, p_next=base, q_k=qs, q_next=qs, object_names=("toy",),
+        seq_object=np.zeros(1, np.int64), seq_axis=np.zeros(1, np.int64), seq_p0=p_k[:1], seq_q0=qs[:1],
+        seq_centre=np.zeros((1, 3)), seq_rot=np.eye(3)[None], seq_steps=np.array([[n, 0]]), seq_reason=np.array([[1, 1]]),
+    )  # fmt: skip
+
+
+def test_clean_outliers_interpolates_within_the_run():
+    values = np.linspace(0.0, 1.0, 21)
+    values[7] = 50.0  # spike
+    values[20] = -40.0  # spike at the end of the run: hold the last good value
+    cleaned, report = clean_outliers(_toy(values), k=1.5)
+    fixed = cleaned.p_k[:, 0, 0]
+    assert fixed[7] == pytest.approx(0.35)  # midway between steps 6 and 8
+    assert fixed[20] == pytest.approx(0.95)
+    assert report.replaced["p_k.f1.x"] == 2 and report.total == 2 and report.rows_changed == 2
+    assert report.per_object == {"toy": 2}
+    np.testing.assert_array_equal(np.delete(fixed, [7, 20]), np.delete(values, [7, 20]))
+    assert cleaned.metadata["cleaning"]["total"] == 2
+    clean_again, rep2 = clean_outliers(_toy(np.linspace(0.0, 1.0, 21)))
+    assert rep2.total == 0
+    assert len(variable_names()) == 42 and variable_names()[0] == "p_k.f1.x"
+
+
+def test_clean_outliers_on_generated_data(small: Dataset):
+    for scope in ("dataset", "run"):
+        cleaned, report = clean_outliers(small, scope=scope)
+        changed = (cleaned.p_k != small.p_k).sum() + (cleaned.p_next != small.p_next).sum()
+        changed += (cleaned.q_k != small.q_k).sum() + (cleaned.q_next != small.q_next).sum()
+        assert changed == report.total
+        assert report.scope == scope
+    with pytest.raises(ValueError, match="expected scope"):
+        clean_outliers(small, scope="object")
+
+
+def test_leave_one_object_out_split(full: Dataset):
+    train, test = split_leave_one_object_out(full, "box")
+    box = full.object_names.index("box")
+    assert len(train) + len(test) == len(full)
+    assert set(np.unique(test.object)) == {box} and box not in set(np.unique(train.object))
+    assert test.metadata["split"]["test_object"] == "box"
+    t2, _ = split_leave_one_object_out(full, box)
+    assert len(t2) == len(train)
+    with pytest.raises(KeyError, match="expected an object in"):
+        split_leave_one_object_out(full, "teapot")
+
+
+def test_initial_grasps(full: Dataset):
+    g = full.initial_grasps("egg")
+    assert g.p0.shape == (15, 3, 3) and g.q0.shape == (15, 3, 4)
+    assert sorted(np.bincount(g.axis).tolist()) == [5, 5, 5]
+    assert set(StopReason(int(r)) for r in g.reason.ravel()) <= set(StopReason) - {StopReason.ACCEPTED}
+    egg = full.object_names.index("egg")
+    rows = (full.object == egg) & (full.step == 0)
+    assert rows.sum() == (g.steps > 0).sum()
