@@ -1,0 +1,119 @@
+"""End-to-end contract of ``python train.py`` on a shrunk config, and every config composes."""
+
+import json
+import math
+from pathlib import Path
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+from hydra.utils import instantiate
+
+CONFIGS = Path(__file__).resolve().parents[2] / "configs"
+
+
+def _compose(overrides):
+    with initialize_config_dir(config_dir=str(CONFIGS), version_base="1.3"):
+        return compose(config_name="train", overrides=overrides)
+
+
+@pytest.fixture(scope="module")
+def smoke_run(tmp_path_factory):
+    from anfis_torch.training import run
+
+    root = tmp_path_factory.mktemp("run")
+    cfg = _compose(["experiment=smoke", f"run_dir={root / 'out'}", f"data.cache_dir={root / 'cache'}"])
+    report = run(cfg)
+    return root / "out", report
+
+
+def test_run_directory_contract(smoke_run):
+    out, report = smoke_run
+    for name in ("report.json", "report.md", "planner.pt", "banks.pt", "figures"):
+        assert (out / name).exists(), name
+    assert list((out / "tensorboard").glob("events.out.tfevents.*"))
+    assert (out / "checkpoints" / "last.ckpt").exists()
+    assert len(list((out / "figures").glob("*.png"))) >= 4
+    on_disk = json.loads((out / "report.json").read_text())
+    assert on_disk == json.loads(json.dumps(report))
+    sp = on_disk["split"]
+    assert isinstance(sp["test_object"], str) and sp["n_train"] > 0 and sp["n_test"] > 0
+    assert set(on_disk["pp"]["mse_mm2"]) == {f"f{f}_{c}" for f in (1, 2, 3) for c in "xyz"}
+    assert set(on_disk["ik"]["mse_rad2"]) == {f"f{f}_q{j}" for f in (1, 2, 3) for j in (1, 2, 3, 4)}
+    for block, key in (("pp", "mean_mse_mm2"), ("ik", "mean_mse_rad2")):
+        vals = list(on_disk[block]["mse_mm2" if block == "pp" else "mse_rad2"].values())
+        assert math.isclose(on_disk[block][key], sum(vals) / len(vals), rel_tol=1e-9)
+    assert set(on_disk["closed_loop"]) == {"X", "Y", "Z"}
+    for axis in "XYZ":
+        for planner in ("anfis", "analytical"):
+            m = on_disk["closed_loop"][axis][planner]
+            for k in ("commanded_deg", "achieved_deg", "rotation_error_deg", "grasp_distortion_mm"):
+                assert isinstance(m[k], float) and math.isfinite(m[k])
+            assert isinstance(m["limit_violations"], int)
+        # the analytical planner is the reference: it reaches the commanded angle exactly
+        ana = on_disk["closed_loop"][axis]["analytical"]
+        if ana["completed_rollouts"] == ana["rollouts"]:
+            assert ana["rotation_error_deg"] < 1e-3
+    assert on_disk["train_seconds"] > 0 and on_disk["planner"] == "planner.pt"
+
+
+def test_planner_file_loads_alone_and_matches(smoke_run):
+    out, report = smoke_run
+    planner = torch.jit.load(str(out / "planner.pt"))
+    lo, hi = planner.input_lower, planner.input_upper
+    assert lo.shape == hi.shape == (3, 3) and bool((hi > lo).all())
+    p = (lo + hi) / 2
+    nxt, q = planner(p.unsqueeze(0).repeat(4, 1, 1), 2, 1)
+    assert nxt.shape == (4, 3, 3) and q.shape == (4, 3, 4)
+    assert bool(planner.in_range(p.unsqueeze(0)).all())
+    assert not bool(planner.in_range((hi + 0.01).unsqueeze(0)).any())
+    with pytest.raises(Exception, match="expected axis"):
+        planner(p.unsqueeze(0), 3, 1)
+    # the one-step errors in the report are reproduced by the file itself
+    from anfis_torch.data.dataset import load_dataset, split_leave_one_object_out
+
+    ds = load_dataset(report["dataset"]["path"])
+    _, test = split_leave_one_object_out(ds, report["split"]["test_object"])
+    p_k, p_next = torch.as_tensor(test.p_k), torch.as_tensor(test.p_next)
+    sq = torch.zeros(len(test), 9, dtype=torch.float64)
+    for a in range(3):
+        for s in (-1, 1):
+            m = torch.as_tensor((test.axis == a) & (test.sense == s))
+            if bool(m.any()):
+                sq[m] = ((planner(p_k[m], a, s)[0] - p_next[m]) * 1000).reshape(-1, 9) ** 2
+    assert sq.mean().item() == pytest.approx(report["pp"]["mean_mse_mm2"], rel=1e-9)
+
+
+def test_banks_checkpoint_exports_to_fis(smoke_run, tmp_path):
+    from anfis_torch.fis import export_banks, load_banks_checkpoint, read_bank
+
+    out, _ = smoke_run
+    banks, names = load_banks_checkpoint(out / "banks.pt")
+    assert set(banks) == {"ik", "pp_x_neg", "pp_x_pos", "pp_y_neg", "pp_y_pos", "pp_z_neg", "pp_z_pos"}
+    export_banks(banks, tmp_path, names)
+    ik = read_bank(tmp_path / "ik")
+    x = torch.rand(5, 3, dtype=torch.float64) * 0.01 + banks["ik"].input_lower[0]
+    torch.testing.assert_close(ik(x), banks["ik"](x), atol=1e-12, rtol=0)
+
+
+@pytest.mark.parametrize("overrides", [
+    [],
+    ["experiment=paper"],
+    ["experiment=smoke"],
+    ["experiment=jang"],
+    ["model.mf=gauss", "model.n_mfs=3"],
+    ["logger=none"],
+    ["data.val_source=sequences", "model.select_on=val"],
+])
+def test_every_config_instantiates(overrides, tmp_path):
+    cfg = _compose(overrides + [f"run_dir={tmp_path}", f"data.cache_dir={tmp_path}"])
+    dm = instantiate(cfg.data)
+    module = instantiate(cfg.model)
+    trainer = instantiate(cfg.trainer, logger=False, enable_checkpointing=False)
+    assert trainer.max_epochs == cfg.trainer.max_epochs
+    assert module.hparams.n_mfs == cfg.model.n_mfs and dm.test_object == cfg.data.test_object
+    if cfg.get("logger"):
+        assert instantiate(cfg.logger) is not None
+    for cb in cfg.callbacks.values():
+        assert instantiate(cb) is not None
+    assert set(cfg.planner.amplitude_deg) == {"X", "Y", "Z"}
