@@ -249,6 +249,31 @@ class HandModel:
         J = np.cross(z, tip[:, None, :] - p)  # (4, J, 3)
         return tip, J.transpose(0, 2, 1)
 
+    def solve_fingertips(
+        self, q0: np.ndarray, targets: np.ndarray, iters: int = 100, tol: float = 1e-9
+    ) -> tuple[np.ndarray, float]:
+        """Damped-least-squares IK of the planner fingers, warm-started at q0, inside the limits.
+
+        q0: (16,); targets: (F, 3) for f1, f2, f3.  Returns (q (16,), residual m).
+        The other joints keep their values from q0.
+        """
+        q = np.array(q0, dtype=float)
+        fingers = list(PLANNER_FINGERS)
+        err = np.inf
+        for _ in range(iters):
+            tip, J = self.finger_jacobian(q)  # (4, 3), (4, 3, J)
+            e = targets - tip[fingers]  # (F, 3)
+            err = float(np.linalg.norm(e, axis=1).max())
+            if err < tol:
+                break
+            Jf = J[fingers]  # (F, 3, J)
+            A = Jf @ Jf.transpose(0, 2, 1) + 1e-8 * np.eye(3)  # (F, 3, 3)
+            dq = (Jf.transpose(0, 2, 1) @ np.linalg.solve(A, e[..., None]))[..., 0]  # (F, J)
+            for k, f in enumerate(fingers):
+                q[4 * f : 4 * f + 4] += dq[k]
+            q = np.clip(q, self.lower, self.upper)
+        return q, err
+
     # -- dynamics ------------------------------------------------------------
 
     def gravity_torques(self, q: np.ndarray, gravity: np.ndarray) -> np.ndarray:

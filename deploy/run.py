@@ -18,15 +18,17 @@ import threading
 from pathlib import Path
 from typing import Any, Mapping
 
-from deploy.kinematics import load_hand_model
+import numpy as np
+
+from deploy.kinematics import HandModel, load_hand_model
 from deploy.loop import KD_DEFAULT, KP_DEFAULT, DeployLoop, LoopConfig
 from deploy.outputs import summary_dict, write_run_dir
-from deploy.planner import load_planner
+from deploy.planner import LoadedPlanner, load_planner
 from deploy.safety import DeployError
 from deploy.sim_hand import DEFAULT_POSE_DEG, SimHand, SimParams
 from deploy.transport import BusConfig, Transport, open_bus
 
-__all__ = ["AXES", "PLOT_FINGERS", "loop_config", "bus_config", "sim_params", "run_deploy", "main"]
+__all__ = ["AXES", "PLOT_FINGERS", "loop_config", "bus_config", "sim_start_pose", "sim_params", "run_deploy", "main"]
 
 log = logging.getLogger("deploy")
 
@@ -98,10 +100,32 @@ def bus_config(cfg: Mapping[str, Any]) -> BusConfig:
     )
 
 
-def sim_params(cfg: Mapping[str, Any]) -> SimParams:
+def sim_start_pose(cfg: Mapping[str, Any], model: HandModel, planner: LoadedPlanner) -> tuple[float, ...]:
+    """The simulated hand's start pose in degrees (16,).
+
+    ``sim.initial_pose_deg`` if given, else ``sim.start``: ``default`` (the
+    built-in grasp) or ``planner_centre`` (IK of the planner fingers to the centre
+    of the planner's training input box, from the built-in grasp).
+    """
+    s = cfg.get("sim", {}) or {}
+    if s.get("initial_pose_deg") is not None:
+        return tuple(float(v) for v in s["initial_pose_deg"])
+    start = str(_get(s, "start", "default"))
+    if start == "default":
+        return DEFAULT_POSE_DEG
+    if start != "planner_centre":
+        raise ValueError(f"expected sim.start 'default' or 'planner_centre', got {start!r}")
+    centre = (planner.input_lower + planner.input_upper) / 2.0  # (F, 3)
+    q, err = model.solve_fingertips(np.radians(DEFAULT_POSE_DEG), centre, iters=500)
+    if err > 1e-6:
+        raise ValueError(f"expected the planner's input centre to be reachable, got an IK residual of {err * 1e3:.3f} mm")
+    return tuple(float(v) for v in np.degrees(q))
+
+
+def sim_params(cfg: Mapping[str, Any], pose_deg: tuple[float, ...] = DEFAULT_POSE_DEG) -> SimParams:
     s = cfg.get("sim", {}) or {}
     c = cfg.get("control", {}) or {}
-    pose = _get(s, "initial_pose_deg", DEFAULT_POSE_DEG)
+    pose = pose_deg
     return SimParams(
         initial_pose_deg=tuple(float(v) for v in pose),
         gravity=tuple(float(v) for v in _get(s, "gravity", _get(c, "gravity", (0.0, 0.0, -9.81)))),
@@ -131,7 +155,7 @@ def run_deploy(cfg: Mapping[str, Any], out_dir: str | Path, *, install_sigint: b
         raise ValueError(f"expected plot_finger one of {sorted(PLOT_FINGERS)}, got {plot!r}")
     sim: SimHand | None = None
     if str(cfg["bus"]) == "sim":
-        sim = SimHand(open_bus(bcfg), model, sim_params(cfg)).start()
+        sim = SimHand(open_bus(bcfg), model, sim_params(cfg, sim_start_pose(cfg, model, planner))).start()
     try:
         transport = Transport.from_config(bcfg)
     except DeployError:

@@ -340,11 +340,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--urdf", default=None)
     ap.add_argument("--fault", default=None, choices=FAULTS)
     ap.add_argument("--fault-after-s", type=float, default=1.0)
+    ap.add_argument("--port", type=int, default=None, help="udp_multicast port (python-can default 43113)")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO)
-    bus = open_bus(BusConfig(interface=args.interface, channel=args.channel))
+    opts = {} if args.port is None else {"port": args.port}
+    bus = open_bus(BusConfig(interface=args.interface, channel=args.channel, options=opts))
     hand = SimHand(bus, load_hand_model(args.urdf), SimParams(fault=args.fault, fault_after_s=args.fault_after_s, record=False))
     with hand:
+        print(f"sim hand ready on {args.interface} {args.channel}", flush=True)
         try:
             while hand._thread is not None and hand._thread.is_alive():
                 time.sleep(0.2)

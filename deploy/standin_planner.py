@@ -81,27 +81,6 @@ def _rot(axis: int, angle: float) -> np.ndarray:
     return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
 
 
-def _ik(model: HandModel, q: np.ndarray, targets: np.ndarray, iters: int = 100, tol: float = 1e-9) -> tuple[np.ndarray, float]:
-    """DLS IK of the three planner fingers, warm-started at q.  targets: (F, 3) -> (q (16,), residual m)"""
-    q = q.copy()
-    fingers = list(PLANNER_FINGERS)
-    lam2 = 1e-8
-    err = np.inf
-    for _ in range(iters):
-        tip, J = model.finger_jacobian(q)  # (4, 3), (4, 3, 4)
-        e = targets - tip[fingers]  # (F, 3)
-        err = float(np.linalg.norm(e, axis=1).max())
-        if err < tol:
-            break
-        Jf = J[fingers]  # (F, 3, J)
-        A = Jf @ Jf.transpose(0, 2, 1) + lam2 * np.eye(3)  # (F, 3, 3)
-        dq = (Jf.transpose(0, 2, 1) @ np.linalg.solve(A, e[..., None]))[..., 0]  # (F, J)
-        for k, f in enumerate(fingers):
-            q[4 * f : 4 * f + 4] += dq[k]
-        q = np.clip(q, model.lower, model.upper)
-    return q, err
-
-
 def rotation_path(
     model: HandModel, q0: np.ndarray, axis: int, max_deg: float, step_deg: float = STEP_DEG, tol: float = 1e-7
 ) -> tuple[np.ndarray, np.ndarray, float, float]:
@@ -121,7 +100,7 @@ def rotation_path(
         rows: list[tuple[np.ndarray, np.ndarray]] = []
         for k in range(1, n + 1):
             target = (p0 - c) @ _rot(axis, math.radians(sense * k * step_deg)).T + c  # (F, 3)
-            q_new, err = _ik(model, q, target)
+            q_new, err = model.solve_fingertips(q, target)
             if err > tol:
                 break
             q = q_new

@@ -62,7 +62,8 @@ sim:                    # only for bus=sim
   latency_ms: 20.0
   frozen_joint: 1
   garbage_per_cycle: 2
-  initial_pose_deg: null  # null: the built-in three-finger grasp (deploy.sim_hand.DEFAULT_POSE_DEG)
+  start: default        # default: built-in three-finger grasp; planner_centre: IK to the centre of the planner's training box
+  initial_pose_deg: null  # or 16 angles (degrees, URDF order): overrides start
   armature: 1.0e-3
   damping: 0.02
   friction: 0.005

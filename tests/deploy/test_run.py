@@ -1,0 +1,136 @@
+"""The Hydra entry point: config mapping, run directory, Ctrl-C, and a hand in another process."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import fields
+from pathlib import Path
+
+import can
+import pytest
+
+from deploy import protocol
+from deploy.kinematics import HandModel
+from deploy.loop import LoopConfig
+from deploy.outputs import SUMMARY_KEYS
+from deploy.run import bus_config, loop_config, sim_params, sim_start_pose
+from deploy.sim_hand import DEFAULT_POSE_DEG, SimParams
+
+REPO = Path(__file__).resolve().parents[2]
+CONFIG_DIR = REPO / "configs" / "deploy"
+
+
+def _compose(overrides=()):
+    from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
+
+    with initialize_config_dir(version_base="1.3", config_dir=str(CONFIG_DIR)):
+        cfg = compose(config_name="deploy", overrides=["planner=x.pt", *overrides])
+    return OmegaConf.to_container(cfg, resolve=False)
+
+
+def test_yaml_defaults_equal_code_defaults():
+    """The config file and the dataclasses say the same: driver gains, bounds, sim model."""
+    c = _compose()
+    got, ref = loop_config(c), LoopConfig(axis=0, angle_deg=30.0, cycles=5)
+    for f in fields(LoopConfig):
+        assert getattr(got, f.name) == getattr(ref, f.name), f"expected {f.name} = {getattr(ref, f.name)}, got {getattr(got, f.name)}"
+    got_s, ref_s = sim_params(c), SimParams(record=False)
+    for f in fields(SimParams):
+        assert getattr(got_s, f.name) == getattr(ref_s, f.name), f"sim.{f.name}"
+
+
+def test_command_line_choices():
+    c = _compose(["axis=z", "sense=-1", "angle=12", "cycles=2", "sim.fault=silent", "sim.fault_after_s=0.5"])
+    lc = loop_config(c)
+    assert (lc.axis, lc.sense, lc.angle_deg, lc.cycles, lc.total_steps) == (2, -1, 12.0, 2, 96)
+    assert sim_params(c).fault == "silent" and sim_params(c).fault_after_s == 0.5
+    with pytest.raises(ValueError, match="expected axis one of x, y, z, got 'w'"):
+        loop_config(_compose(["axis=w"]))
+
+
+def test_bus_presets():
+    sc = bus_config(_compose(["bus=socketcan", "channel=can1"]))
+    assert (sc.interface, sc.channel, sc.bitrate) == ("socketcan", "can1", 1_000_000)
+    pc = bus_config(_compose(["bus=pcan"]))
+    assert (pc.interface, pc.channel) == ("pcan", "PCAN_USBBUS1")
+    sim = bus_config(_compose())
+    assert sim.interface == "virtual" and sim.channel.startswith("allegro-sim-")  # private to the run
+    with pytest.raises(ValueError, match="expected bus one of"):
+        bus_config(_compose(["bus=kvaser"]))
+
+
+def test_sim_start_at_planner_centre(model: HandModel, standin):
+    import numpy as np
+
+    c = _compose(["sim.start=planner_centre"])
+    pose = np.radians(sim_start_pose(c, model, standin))
+    centre = (standin.input_lower + standin.input_upper) / 2
+    np.testing.assert_allclose(model.fingertips(pose), centre, atol=1e-6)
+    assert sim_start_pose(_compose(), model, standin) == DEFAULT_POSE_DEG
+
+
+def _cli(args, **kw):
+    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    return subprocess.Popen([sys.executable, "-m", "deploy.run", *args], cwd=REPO, env=env, text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, **kw)
+
+
+def test_cli_run_directory(standin_path, tmp_path):
+    run_dir = tmp_path / "deep" / "run"
+    p = _cli([f"planner={standin_path}", "axis=x", "angle=1", "cycles=1", "bus=sim", f"hydra.run.dir={run_dir}"])
+    out, _ = p.communicate(timeout=120)
+    assert p.returncode == 0, out
+    assert "stop_reason=completed" in out
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert tuple(summary) == SUMMARY_KEYS and summary["stop_reason"] == "completed" and summary["planner_steps"] == 4
+    for name in ("run_info.json", "joints.csv", "can.asc", "joints_f1_index.png", ".hydra/config.yaml"):
+        assert (run_dir / name).is_file(), name
+
+
+def test_cli_ctrl_c_stops_safely(standin_path, tmp_path):
+    run_dir = tmp_path / "run"
+    p = _cli([f"planner={standin_path}", "angle=10", "cycles=50", f"hydra.run.dir={run_dir}"])
+    lines = []
+    for line in p.stdout:  # wait until the loop runs
+        lines.append(line)
+        if "deploy: running" in line:
+            break
+    time.sleep(1.0)
+    p.send_signal(signal.SIGINT)
+    out, _ = p.communicate(timeout=60)
+    assert p.returncode == 0, "".join(lines) + out
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["stop_reason"] == "operator" and summary["cycles"] > 100
+    sent = [m for m in can.ASCReader(str(run_dir / "can.asc")) if not m.is_rx]
+    last = [protocol.decode(m) for m in sent[-5:]]
+    assert last == [protocol.TorqueCommand(f, (0, 0, 0, 0)) for f in range(4)] + [protocol.SystemOff()]
+
+
+def test_hand_in_another_process_over_udp_multicast(standin, model, tmp_path):
+    """The simulated hand as its own process (python -m deploy.sim_hand), the loop here."""
+    pytest.importorskip("msgpack")
+    from deploy.loop import DeployLoop
+    from deploy.transport import BusConfig, Transport
+
+    port = 43000 + os.getpid() % 1000
+    group = "239.74.163.2"
+    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    hand = subprocess.Popen([sys.executable, "-m", "deploy.sim_hand", "--interface", "udp_multicast", "--channel", group,
+                             "--port", str(port)], cwd=REPO, env=env, text=True, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    try:
+        assert "ready" in hand.stdout.readline()
+        t = Transport.from_config(BusConfig(interface="udp_multicast", channel=group, options={"port": port}))
+        from deploy_testing import quick_config
+
+        res = DeployLoop(t, standin, model, quick_config()).run()
+    finally:
+        hand.send_signal(signal.SIGINT)
+        hand.wait(timeout=10)
+    assert res.stop_reason == "completed", res.message
+    assert res.planner_steps == 6 and res.hand_info is not None and res.serial == "SAH040SIM00001"
