@@ -69,8 +69,12 @@ def main() -> None:
     res = planner.step(p0, q0, 2, 1)
     assert bool(res.ok[0]), "the benchmark grasp should allow a first step"
     t_step = _median_us(lambda: planner.step(p0, q0, 2, 1), args.repeats)
-    rows.append(("planner iteration, 3 fingers, B=1 (rotate + IK + checks)", f"{t_step / 1000:.3f} ms",
+    rows.append(("planner iteration, 3 fingers, B=1, torch (`step`: rotate + IK + checks)", f"{t_step / 1000:.3f} ms",
                  f"paper 1.0 ms: {1000.0 / t_step:.2f}x"))
+    p_np, q_np = p0[0].numpy(), q0[0].numpy()
+    t_np = _median_us(lambda: planner.step_numpy(p_np, q_np, 2, 1), args.repeats)
+    rows.append(("planner iteration, 3 fingers, B=1, numpy path (`step_numpy`)", f"{t_np / 1000:.3f} ms",
+                 f"paper 1.0 ms: {1000.0 / t_np:.2f}x"))
     p8, q8 = p0.expand(120, 3, 3).contiguous(), q0.expand(120, 3, 4).contiguous()
     t_step120 = _median_us(lambda: planner.step(p8, q8, 2, 1), max(args.repeats // 10, 50), warmup=20)
     rows.append(("planner iteration, B=120 (all runs of the data set)", f"{t_step120 / 1000:.3f} ms",

@@ -189,3 +189,17 @@ def test_initial_grasps(full: Dataset):
     egg = full.object_names.index("egg")
     rows = (full.object == egg) & (full.step == 0)
     assert rows.sum() == (g.steps > 0).sum()
+
+
+def test_figures(tmp_path, small: Dataset):
+    from anfis_torch.data.figures import make_figures
+
+    paths = make_figures(small, tmp_path / "fig")
+    assert {p.name for p in paths.values()} == {"boxplot_f1.png", "trajectories.png", "rotation_reached.md"}
+    for p in paths.values():
+        assert p.stat().st_size > 500
+    assert paths["boxplot"].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    text = paths["table"].read_text()
+    assert "| sphere |" in text and "Stop reasons" in text
+    with pytest.raises(ValueError, match="expected finger"):
+        make_figures(small, tmp_path / "x", finger="ring")

@@ -141,3 +141,17 @@ def test_input_errors(planner: AnalyticalPlanner, grasps):
         planner.step(p0, q0[:2], 0, 1)
     with pytest.raises(ValueError, match="expected pivot"):
         PlannerSettings(pivot="palm")
+
+
+def test_numpy_step_equals_torch_step(planner: AnalyticalPlanner, grasps):
+    p0, q0 = grasps
+    for b in range(0, p0.shape[0], 3):
+        for axis in range(3):
+            for sense in (1, -1):
+                ref = planner.step(p0[b : b + 1], q0[b : b + 1], axis, sense)
+                p, q, ok, why = planner.step_numpy(p0[b].numpy(), q0[b].numpy(), axis, sense)
+                assert abs(q - ref.q_next[0].numpy()).max() < 1e-9
+                assert abs(p - ref.p_next[0].numpy()).max() < 1e-12
+                assert ok == bool(ref.ok[0]) and why == int(ref.reason[0])
+    with pytest.raises(ValueError, match="expected axis"):
+        planner.step_numpy(p0[0].numpy(), q0[0].numpy(), 5, 1)

@@ -19,8 +19,10 @@ import math
 from dataclasses import dataclass, field
 from enum import IntEnum
 
+import numpy as np
 import torch
 
+from .fast_numpy import planner_step_numpy
 from .hand import FINGERS, TIP_RADIUS, AllegroHand
 from .ik import IKSettings, dls_ik_tensor
 
@@ -314,6 +316,11 @@ class AnalyticalPlanner:
         self._palm_h = torch.tensor(s.palm_box[1], **kw)
         self._min_dist = 2 * TIP_RADIUS + s.tip_clearance
         self._max_steps = torch.tensor([s.max_steps(a) for a in range(3)], device=hand.device)
+        f64 = lambda t: t.detach().cpu().double().numpy()  # noqa: E731
+        self._np = {
+            "q_rest": f64(hand.q_rest_f), "lower": f64(hand.lower_f), "upper": f64(hand.upper_f),
+            "params": hand.params.numpy(), "pad": f64(self._pad), "palm_c": f64(self._palm_c), "palm_h": f64(self._palm_h),
+        }  # fmt: skip
 
     # ------------------------------------------------------------------ checks
     def check(self, p: torch.Tensor, q: torch.Tensor, residual: torch.Tensor, area0: torch.Tensor) -> torch.Tensor:
@@ -368,6 +375,37 @@ class AnalyticalPlanner:
             out = self._step_tensor(p, q, axis_t, sense_t, area0)
         p_next, q_next, reason, residual = (t.clone() for t in out)  # normal tensors outside inference mode
         return StepResult(p_next=p_next, q_next=q_next, ok=reason == 0, reason=reason, residual=residual)
+
+    def step_numpy(
+        self, p: np.ndarray, q: np.ndarray, axis: int, sense: int, area0: float | None = None
+    ) -> tuple[np.ndarray, np.ndarray, bool, int]:
+        """Latency-bound batch-1 twin of :meth:`step` in float64 numpy (same algorithm, ~4x faster).
+
+        Args:
+            p: (F, 3) tips; q: (F, J) joints; axis in {0, 1, 2}; sense +1 / -1;
+            area0: initial grasp-triangle area (default: that of ``p``).
+
+        Returns:
+            p_next (F, 3), q_next (F, J), ok, reason (StopReason code).
+        """
+        s = self.settings
+        ik = s.ik
+        p = np.asarray(p, dtype=np.float64)[None]
+        q = np.asarray(q, dtype=np.float64)[None]
+        if p.shape != (1, len(FINGERS), 3) or q.shape != (1, len(FINGERS), 4):
+            raise ValueError(f"expected p (3, 3) and q (3, 4), got {p.shape[1:]} and {q.shape[1:]}")
+        if axis not in (0, 1, 2) or sense not in (1, -1):
+            raise ValueError(f"expected axis in {{0, 1, 2}} and sense +-1, got {axis} and {sense}")
+        if area0 is None:
+            area0 = float(grasp_area(torch.from_numpy(p))[0])
+        c = self._np
+        p_n, q_n, why, _ = planner_step_numpy(
+            p, q, np.array([axis]), np.array([float(sense)]), area0, c["q_rest"], c["lower"], c["upper"],
+            c["params"], c["pad"], c["palm_c"], c["palm_h"], self._step, s.pivot == "thumb",
+            s.ik_tol, s.joint_margin, self._cos_cone, s.min_area_ratio, self._min_dist, TIP_RADIUS,
+            ik.step_tol, ik.max_iters, ik.damping, ik.null_damping, ik.null_gain, ik.max_step,
+        )  # fmt: skip
+        return p_n[0], q_n[0], bool(why[0] == 0), int(why[0])
 
     def _step_tensor(self, p, q, axis_t, sense_t, area0):
         s = self.settings
