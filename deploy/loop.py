@@ -32,10 +32,11 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import threading
 import time
 from dataclasses import dataclass, field
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 import torch
@@ -58,7 +59,16 @@ from deploy.safety import (
 )
 from deploy.transport import Transport
 
-__all__ = ["KP_DEFAULT", "KD_DEFAULT", "LoopConfig", "RunResult", "DeployLoop", "active_joints", "rotation_about_axis"]
+__all__ = [
+    "KP_DEFAULT",
+    "KD_DEFAULT",
+    "LoopConfig",
+    "RunResult",
+    "DeployLoop",
+    "active_joints",
+    "rotation_about_axis",
+    "set_realtime",
+]
 
 log = logging.getLogger(__name__)
 
@@ -107,6 +117,7 @@ class LoopConfig:
     tracking_growing_steps: int = 8
     tracking_min_error: float = 0.03
     max_run_s: float | None = None
+    rt_priority: int | None = None  # SCHED_FIFO priority of the loop thread (Linux), None: leave as is
 
     def __post_init__(self) -> None:
         if self.axis not in (0, 1, 2):
@@ -173,6 +184,23 @@ class RunResult:
     rotation_deg: np.ndarray = field(default_factory=lambda: np.zeros(0))
     safe_stop_errors: list[str] = field(default_factory=list)
     unknown_samples: list = field(default_factory=list)
+
+
+def set_realtime(priority: int | None) -> Callable[[], None]:
+    """Put the calling thread under SCHED_FIFO at ``priority`` (Linux); returns the undo.
+
+    Refused (no permission, not Linux): logged, and the loop runs at normal priority.
+    """
+    if priority is None or not hasattr(os, "sched_setscheduler"):
+        return lambda: None
+    try:
+        old_policy, old_param = os.sched_getscheduler(0), os.sched_getparam(0)
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(priority)))
+    except (OSError, ValueError) as err:
+        log.warning("could not set SCHED_FIFO priority %s: %s (running at normal priority)", priority, err)
+        return lambda: None
+    log.info("loop thread under SCHED_FIFO priority %d", priority)
+    return lambda: os.sched_setscheduler(0, old_policy, old_param)
 
 
 def rotation_about_axis(p0: np.ndarray, p: np.ndarray, axis: int) -> float:
@@ -305,6 +333,7 @@ class DeployLoop:
         res = RunResult()
         torch_threads = torch.get_num_threads()
         torch.set_num_threads(1)
+        restore_sched = set_realtime(self.cfg.rt_priority)
         try:
             self.planner.warm_up(self.cfg.axis)
             self._startup(res)
@@ -319,6 +348,7 @@ class DeployLoop:
         finally:
             res.safe_stop_errors = safe_stop(self.transport, self.hardware_major)
             torch.set_num_threads(torch_threads)
+            restore_sched()
             res.unknown_frames = self.transport.unknown_frames
             res.unknown_samples = list(self.transport.unknown_samples)
         return res

@@ -67,6 +67,7 @@ def loop_config(cfg: Mapping[str, Any]) -> LoopConfig:
         ring_pose_deg=None if ring is None else tuple(float(v) for v in ring),
         startup_timeout_s=float(_get(c, "startup_timeout_s", 0.5)),
         max_run_s=None if _get(c, "max_run_s") is None else float(c["max_run_s"]),
+        rt_priority=None if _get(c, "rt_priority") is None else int(c["rt_priority"]),
         target_margin=float(_get(s, "target_margin_rad", 0.005)),
         max_target_step=float(_get(s, "max_target_step_rad", 0.01)),
         limit_tolerance=float(_get(s, "limit_tolerance_rad", 0.05)),
@@ -140,6 +141,7 @@ def sim_params(cfg: Mapping[str, Any], pose_deg: tuple[float, ...] = DEFAULT_POS
         latency_ms=float(_get(s, "latency_ms", 20.0)),
         garbage_per_cycle=int(_get(s, "garbage_per_cycle", 2)),
         record=False,
+        rt_priority=None if _get(s, "rt_priority") is None else int(s["rt_priority"]),
     )
 
 

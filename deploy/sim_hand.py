@@ -80,6 +80,7 @@ class SimParams:
     latency_ms: float = 20.0
     garbage_per_cycle: int = 2
     record: bool = True  # keep the received commands (tests)
+    rt_priority: int | None = None  # SCHED_FIFO priority of the hand's thread (Linux)
 
     def __post_init__(self) -> None:
         if self.fault is not None and self.fault not in FAULTS:
@@ -172,6 +173,9 @@ class SimHand:
     # -- thread ----------------------------------------------------------------
 
     def _run(self) -> None:
+        from deploy.loop import set_realtime
+
+        set_realtime(self.params.rt_priority)  # this thread only; it ends with the thread
         try:
             while not self._stop.is_set():
                 now = time.perf_counter()

@@ -43,6 +43,7 @@ control:
   ring_pose_deg: null         # null: hold the ring where it starts; else 4 angles
   startup_timeout_s: 0.5
   max_run_s: null             # stop (as operator) after this many seconds
+  rt_priority: null           # e.g. 50: SCHED_FIFO for the loop thread (Linux, needs the right)
 
 safety:
   target_margin_rad: 0.005        # targets kept this far inside the URDF limits
@@ -69,6 +70,7 @@ sim:                    # only for bus=sim
   friction: 0.005
   noise_counts: 0.0
   seed: 0
+  rt_priority: null     # SCHED_FIFO for the simulated hand's thread
 
 plot_finger: f1         # f1 index | f2 thumb | f3 middle | ring
 
