@@ -51,5 +51,9 @@ class SugenoConsequent(nn.Module):
 
     def forward(self, wbar: Tensor, xt: Tensor) -> Tensor:
         """``wbar (S, R, B), xt (S, D, B) -> y (S, B)``."""
-        f = torch.bmm(self.theta, regressors(xt, self.order))  # (S, R, B)
+        if self.order == 0:
+            f = self.theta  # (S, R, 1), broadcast over B
+        else:
+            d = xt.size(1)
+            f = torch.baddbmm(self.theta[:, :, d:], self.theta[:, :, :d], xt)  # (S, R, B)
         return (wbar * f).sum(1)

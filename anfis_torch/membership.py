@@ -70,6 +70,8 @@ class MembershipFunction(nn.Module):
     param_names: List[str] = []
     scaled: List[bool] = []
     matlab_name: str = ""
+    #: grades are never exactly zero, so rule strengths may be formed in the log domain
+    log_domain: bool = False
 
     def __init__(self, n_systems: int, n_inputs: int, n_mfs: int,
                  dtype: torch.dtype | None = None, device: torch.device | str | None = None) -> None:
@@ -154,11 +156,18 @@ class GBellMF(MembershipFunction):
         self.min_b = min_b
         super().__init__(n_systems, n_inputs, n_mfs, dtype, device)
 
+    log_domain = True
+
     def forward(self, xt: Tensor) -> Tensor:
         """``xt: (S, D, B) -> (S, D, M, B)``."""
         t = (xt.unsqueeze(2) - self.c.unsqueeze(-1)) / self.a.unsqueeze(-1)  # (S, D, M, B)
         t2 = (t * t).clamp_min(1e-30)  # keeps d/dc finite at x == c for any b
         return 1.0 / (1.0 + t2.pow(self.b.unsqueeze(-1)))
+
+    def log_grades(self, xt: Tensor) -> Tensor:
+        """``log mu = -log1p(|t|^(2b))``: ``xt: (S, D, B) -> (S, D, M, B)``."""
+        t = (xt.unsqueeze(2) - self.c.unsqueeze(-1)) / self.a.unsqueeze(-1)  # (S, D, M, B)
+        return -torch.log1p((t * t).clamp_min(1e-30).pow(self.b.unsqueeze(-1)))
 
     @torch.jit.unused
     def init_grid_(self, lo: Tensor, hi: Tensor) -> None:
@@ -188,10 +197,17 @@ class GaussMF(MembershipFunction):
         self.min_sigma = min_sigma
         super().__init__(n_systems, n_inputs, n_mfs, dtype, device)
 
+    log_domain = True
+
     def forward(self, xt: Tensor) -> Tensor:
         """``xt: (S, D, B) -> (S, D, M, B)``."""
         t = (xt.unsqueeze(2) - self.c.unsqueeze(-1)) / self.sigma.unsqueeze(-1)  # (S, D, M, B)
         return torch.exp(-0.5 * t * t)
+
+    def log_grades(self, xt: Tensor) -> Tensor:
+        """``log mu = -t^2 / 2``: ``xt: (S, D, B) -> (S, D, M, B)``."""
+        t = (xt.unsqueeze(2) - self.c.unsqueeze(-1)) / self.sigma.unsqueeze(-1)  # (S, D, M, B)
+        return -0.5 * t * t
 
     @torch.jit.unused
     def init_grid_(self, lo: Tensor, hi: Tensor) -> None:
@@ -229,6 +245,10 @@ class TriMF(MembershipFunction):
         left = _ramp(xe - a, b - a)
         right = _ramp(c - xe, c - b)
         return torch.minimum(left, right).clamp(min=0.0, max=1.0)
+
+    def log_grades(self, xt: Tensor) -> Tensor:
+        """``log mu`` (``-inf`` outside the support): ``(S, D, B) -> (S, D, M, B)``."""
+        return torch.log(self.forward(xt))
 
     @torch.jit.unused
     def init_grid_(self, lo: Tensor, hi: Tensor) -> None:

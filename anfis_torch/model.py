@@ -37,6 +37,8 @@ class ANFIS(nn.Module):
     was initialised on (MATLAB's input ``Range``).
     """
 
+    __constants__ = ["log_domain"]
+
     def __init__(self, n_systems: int, n_inputs: int, n_mfs: int, mf: str = "gbell",
                  order: int = 1, eps: float = 1e-12, dtype: torch.dtype | None = None,
                  device: torch.device | str | None = None) -> None:
@@ -51,7 +53,9 @@ class ANFIS(nn.Module):
         self.eps = eps
         self.membership: MembershipFunction = make_membership(mf, n_systems, n_inputs, n_mfs,
                                                               dtype=dtype, device=device)
-        self.rules = GridRules(n_inputs, n_mfs)
+        self.log_domain = bool(self.membership.log_domain)
+        self.rules = GridRules(n_inputs, n_mfs, dtype=self.membership.centre_param().dtype)
+        self.rules.to(device)
         self.n_rules = self.rules.n_rules
         if self.n_rules > 4096:
             warnings.warn(f"{self.n_rules} rules per system (M**D = {n_mfs}**{n_inputs}); "
@@ -77,7 +81,14 @@ class ANFIS(nn.Module):
                          + str(list(x.shape)))
 
     def _firing(self, xt: Tensor) -> Tensor:
-        """``xt (S, D, B) -> wbar (S, R, B)``."""
+        """``xt (S, D, B) -> wbar (S, R, B)``.
+
+        MFs that never vanish (gbell, gauss) go through the log domain
+        (:meth:`GridRules.log_firing`); the others through the product chain and
+        the epsilon-guarded normalisation.
+        """
+        if self.log_domain:
+            return self.rules.log_firing(self.membership.log_grades(xt))
         return normalize_firing(self.rules(self.membership(xt)), self.eps)
 
     def normalized_firing(self, x: Tensor) -> Tensor:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-__all__ = ["grid_rule_index", "GridRules", "normalize_firing"]
+__all__ = ["grid_rule_index", "rule_incidence", "GridRules", "normalize_firing"]
 
 
 def grid_rule_index(n_inputs: int, n_mfs: int) -> Tensor:
@@ -22,6 +22,15 @@ def grid_rule_index(n_inputs: int, n_mfs: int) -> Tensor:
     return (r.unsqueeze(1) // powers) % n_mfs  # (R, D)
 
 
+def rule_incidence(n_inputs: int, n_mfs: int, dtype: torch.dtype | None = None) -> Tensor:
+    """``(R, D*M)`` 0/1 matrix: entry ``[r, d*M + m]`` is 1 when rule ``r`` uses MF ``m`` of input ``d``."""
+    idx = grid_rule_index(n_inputs, n_mfs)  # (R, D)
+    cols = idx + n_mfs * torch.arange(n_inputs)  # (R, D)
+    e = torch.zeros(idx.shape[0], n_inputs * n_mfs, dtype=dtype)
+    e.scatter_(1, cols, 1.0)
+    return e
+
+
 class GridRules(nn.Module):
     """Rule strengths of a full grid: ``w_r = prod_d mu[d, index[r, d]]``.
 
@@ -29,14 +38,26 @@ class GridRules(nn.Module):
     over D, never over rules or systems), which yields exactly the MATLAB rule
     order of :func:`grid_rule_index`; the index itself is kept as a buffer for
     export and inspection.
+
+    :meth:`log_firing` forms the same strengths in the log domain, as one matrix
+    product with the rule incidence ``(R, D*M)`` (sums of log grades): fewer ops
+    than the product chain, and the normalisation becomes a softmax that never
+    underflows far from the data.
     """
 
-    def __init__(self, n_inputs: int, n_mfs: int) -> None:
+    def __init__(self, n_inputs: int, n_mfs: int, dtype: torch.dtype | None = None) -> None:
         super().__init__()
         self.n_inputs = n_inputs
         self.n_mfs = n_mfs
         self.n_rules = n_mfs ** n_inputs
         self.register_buffer("index", grid_rule_index(n_inputs, n_mfs), persistent=False)
+        self.register_buffer("incidence", rule_incidence(n_inputs, n_mfs, dtype), persistent=False)
+
+    def log_firing(self, log_mu: Tensor) -> Tensor:
+        """Normalised strengths from log grades: ``(S, D, M, B) -> wbar (S, R, B)``."""
+        s, d, m, b = log_mu.shape
+        log_w = torch.matmul(self.incidence, log_mu.reshape(s, d * m, b))  # (S, R, B)
+        return torch.softmax(log_w, dim=1)
 
     def forward(self, mu: Tensor) -> Tensor:
         """``mu: (S, D, M, B) -> w: (S, R, B)``."""
