@@ -1,0 +1,126 @@
+"""One planner iteration at batch 1, one thread: ANFIS (eager, TorchScript) vs analytical.
+
+The paper (Sheikhsamad et al. 2024, Fig. 13) reports 4.8 ms per ANFIS iteration
+and 1.0 ms for the analytical planner.  This script times, in one run:
+
+* the ANFIS planner in eager PyTorch,
+* the same planner as the exported TorchScript file (scripted and frozen),
+* one analytical-planner iteration (rigid rotation + warm-started DLS IK of the
+  three fingers + feasibility checks), in its fastest batch-1 form (float64
+  numpy, ``AnalyticalPlanner.step_numpy``) and in torch (``step``); ratios are
+  taken against the faster of the two,
+
+and draws a bar chart like the paper's Figure 13.
+
+    python benchmarks/bench_planner.py [--planner RUN/planner.pt] [--out planner_timing.png]
+
+Without ``--planner`` it trains a planner on the default data first (about 30 s).
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import torch
+
+
+def timeit(fn, n: int, warmup: int = 200) -> list[float]:
+    for _ in range(warmup):
+        fn()
+    out = []
+    for _ in range(n):
+        t = time.perf_counter()
+        fn()
+        out.append((time.perf_counter() - t) * 1e6)
+    return out
+
+
+def trained_planner(tmp: Path) -> Path:
+    from hydra import compose, initialize_config_dir
+
+    from anfis_torch.training import run
+
+    configs = Path(__file__).resolve().parents[1] / "configs"
+    with initialize_config_dir(config_dir=str(configs), version_base="1.3"):
+        cfg = compose(config_name="train", overrides=[f"run_dir={tmp}", "logger=none",
+                                                      f"data.cache_dir={configs.parent / 'data_cache'}",
+                                                      "trainer.enable_progress_bar=false"])
+    run(cfg)
+    return tmp / "planner.pt"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--planner", type=Path, default=None, help="a planner.pt (default: train one now)")
+    ap.add_argument("--iters", type=int, default=3000)
+    ap.add_argument("--out", type=Path, default=Path("planner_timing.png"))
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+
+    from anfis_torch.data.dataset import load_dataset
+    from anfis_torch.robot import AllegroHand
+    from anfis_torch.robot.planner import AnalyticalPlanner, grasp_area
+
+    tmp = Path(tempfile.mkdtemp())
+    path = args.planner or trained_planner(tmp)
+    scripted = torch.jit.load(str(path))
+    # an eager copy of the same planner, rebuilt from the run's banks
+    from anfis_torch.fis import load_banks_checkpoint
+    from anfis_torch.planner import ANFISPlanner
+    from anfis_torch.training.datamodule import BANK_NAMES
+    import json
+
+    run_dir = path.parent
+    banks, _ = load_banks_checkpoint(run_dir / "banks.pt")
+    report = json.loads((run_dir / "report.json").read_text())
+    eager = ANFISPlanner([banks[n] for n in BANK_NAMES[1:]], banks["ik"], report["model"]["pp_residual"],
+                         scripted.input_lower, scripted.input_upper, pp_frame=report["model"]["pp_frame"])
+
+    ds = load_dataset(report["dataset"]["path"])
+    p = torch.as_tensor(ds.p_k[:1])  # (1, F, 3)
+    q = torch.as_tensor(ds.q_k[:1])  # (1, F, J)
+    hand = AllegroHand(dtype=torch.float64)
+    analytical = AnalyticalPlanner(hand)
+    area0 = grasp_area(p)
+    axis, sense = int(ds.axis[0]), int(ds.sense[0])
+
+    p_np, q_np, a0 = p[0].numpy(), q[0].numpy(), float(area0[0])
+    with torch.no_grad():
+        rows = [
+            ("ANFIS eager", timeit(lambda: eager(p, axis, sense), args.iters)),
+            ("ANFIS TorchScript", timeit(lambda: scripted(p, axis, sense), args.iters)),
+            ("analytical numpy", timeit(lambda: analytical.step_numpy(p_np, q_np, axis, sense, area0=a0),
+                                        args.iters // 3)),
+            ("analytical torch", timeit(lambda: analytical.step(p, q, axis, sense, area0=area0), args.iters // 3)),
+        ]
+    ana = min(statistics.median(rows[2][1]), statistics.median(rows[3][1]))
+    print(f"one planner iteration, batch 1, 1 thread, torch {torch.__version__} (paper: ANFIS 4.8 ms, analytical 1.0 ms)")
+    print(f"{'planner':<20}{'median us':>10}{'p90 us':>9}{'vs analytical':>15}")
+    for name, t in rows:
+        med = statistics.median(t)
+        p90 = sorted(t)[int(0.9 * len(t))]
+        print(f"{name:<20}{med:>10.1f}{p90:>9.1f}{med / ana:>14.2f}x")
+
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(6, 3.5), layout="constrained")
+    FigureCanvasAgg(fig)
+    ax = fig.subplots()
+    names = [r[0] for r in rows] + ["paper ANFIS", "paper analytical"]
+    vals = [statistics.median(r[1]) / 1000 for r in rows] + [4.8, 1.0]
+    ax.bar(names, vals, color=["C0", "C0", "C1", "C1", "C7", "C7"])
+    ax.set_ylabel("ms per iteration")
+    ax.set_yscale("log")
+    ax.tick_params(axis="x", labelsize=7)
+    ax.set_title("planner iteration time (batch 1, one thread)")
+    fig.savefig(args.out, dpi=110)
+    print(f"figure: {args.out}")
+
+
+if __name__ == "__main__":
+    main()
