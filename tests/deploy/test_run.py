@@ -134,3 +134,14 @@ def test_hand_in_another_process_over_udp_multicast(standin, model, tmp_path):
         hand.wait(timeout=10)
     assert res.stop_reason == "completed", res.message
     assert res.planner_steps == 6 and res.hand_info is not None and res.serial == "SAH040SIM00001"
+
+
+def test_deploy_imports_no_training_code():
+    code = (
+        "import sys, deploy.run, deploy.loop, deploy.sim_hand, deploy.standin_planner\n"
+        "bad = sorted(m for m in sys.modules if m.split('.')[0] in ('anfis_torch', 'lightning', 'pytorch_lightning', 'tensorboard'))\n"
+        "assert not bad, bad\n"
+    )
+    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    p = subprocess.run([sys.executable, "-c", code], cwd=REPO, env=env, capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
