@@ -104,7 +104,7 @@ class LoopConfig:
     planner_feedback: str = "predicted"
     lookahead: bool = True
     ring_pose_deg: Sequence[float] | None = None
-    startup_timeout_s: float = 0.5
+    startup_timeout_s: float = 1.0
     # safety
     target_margin: float = 0.005
     max_target_step: float = 0.01
@@ -251,18 +251,24 @@ class DeployLoop:
         t = self.transport
         t.drain()
         t.send(protocol.encode_system_off(t.device_id))
-        t.send(protocol.encode_hand_info_request(t.device_id))
-        t.send(protocol.encode_serial_request(t.device_id))
         deadline = time.perf_counter() + self.cfg.startup_timeout_s
+        ask_at = 0.0
         while res.hand_info is None or res.serial is None:
-            remaining = deadline - time.perf_counter()
-            if remaining <= 0:
+            now = time.perf_counter()
+            if now >= ask_at:  # ask (again every 0.1 s: a request may be lost while a bus comes up)
+                if res.hand_info is None:
+                    t.send(protocol.encode_hand_info_request(t.device_id))
+                if res.serial is None:
+                    t.send(protocol.encode_serial_request(t.device_id))
+                ask_at = now + 0.1
+            remaining = min(deadline, ask_at) - now
+            if deadline - now <= 0:
                 missing = [n for n, v in (("hand information", res.hand_info), ("serial number", res.serial)) if v is None]
                 raise HandNotResponding(
                     f"expected the hand to answer the {' and '.join(missing)} request within "
                     f"{self.cfg.startup_timeout_s} s, got no answer"
                 )
-            frame = t.poll(remaining)
+            frame = t.poll(max(remaining, 0.0))
             if isinstance(frame, protocol.HandInfo):
                 res.hand_info = frame
             elif isinstance(frame, protocol.Serial):

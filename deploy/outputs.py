@@ -48,6 +48,7 @@ def atomic_write(path: Path, write: Callable[[Any], None], binary: bool = False)
             write(fh)
             fh.flush()
             os.fsync(fh.fileno())
+        os.chmod(tmp, 0o644)  # mkstemp makes 0600
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

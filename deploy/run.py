@@ -65,7 +65,7 @@ def loop_config(cfg: Mapping[str, Any]) -> LoopConfig:
         planner_feedback=str(_get(c, "planner_feedback", "predicted")),
         lookahead=bool(_get(c, "lookahead", True)),
         ring_pose_deg=None if ring is None else tuple(float(v) for v in ring),
-        startup_timeout_s=float(_get(c, "startup_timeout_s", 0.5)),
+        startup_timeout_s=float(_get(c, "startup_timeout_s", 1.0)),
         max_run_s=None if _get(c, "max_run_s") is None else float(c["max_run_s"]),
         rt_priority=None if _get(c, "rt_priority") is None else int(c["rt_priority"]),
         target_margin=float(_get(s, "target_margin_rad", 0.005)),

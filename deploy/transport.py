@@ -248,9 +248,11 @@ def write_asc(messages: list[can.Message], path: str | Path) -> Path:
         writer = can.ASCWriter(tmp)
         try:
             for msg in sorted(messages, key=lambda m: m.timestamp):
+                msg.channel = None  # one bus: the writer's channel 1, not the interface's handle
                 writer.on_message_received(msg)
         finally:
             writer.stop()
+        os.chmod(tmp, 0o644)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

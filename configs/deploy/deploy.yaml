@@ -41,7 +41,7 @@ control:
   planner_feedback: predicted # predicted: P_k+1 fed back; measured: FK of the joints each step
   lookahead: true             # compute the next step after the torque frames went out
   ring_pose_deg: null         # null: hold the ring where it starts; else 4 angles
-  startup_timeout_s: 0.5
+  startup_timeout_s: 1.0     # hand information and serial number asked every 0.1 s until then
   max_run_s: null             # stop (as operator) after this many seconds
   rt_priority: null           # e.g. 50: SCHED_FIFO for the loop thread (Linux, needs the right)
 
