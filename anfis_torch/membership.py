@@ -165,9 +165,14 @@ class GBellMF(MembershipFunction):
         return 1.0 / (1.0 + t2.pow(self.b.unsqueeze(-1)))
 
     def log_grades(self, xt: Tensor) -> Tensor:
-        """``log mu = -log1p(|t|^(2b))``: ``xt: (S, D, B) -> (S, D, M, B)``."""
+        """``log mu = -log1p(|t|^(2b)) = -softplus(b log t^2)``: ``(S, D, B) -> (S, D, M, B)``.
+
+        The softplus form is stable for any ``b`` and its backward pass is much
+        cheaper than that of ``pow`` with a tensor exponent.
+        """
         t = (xt.unsqueeze(2) - self.c.unsqueeze(-1)) / self.a.unsqueeze(-1)  # (S, D, M, B)
-        return -torch.log1p((t * t).clamp_min(1e-30).pow(self.b.unsqueeze(-1)))
+        z = self.b.unsqueeze(-1) * torch.log((t * t).clamp_min(1e-30))
+        return -torch.nn.functional.softplus(z, 1.0, 30.0)  # linear above 30: error < 1e-13
 
     @torch.jit.unused
     def init_grid_(self, lo: Tensor, hi: Tensor) -> None:
