@@ -14,4 +14,4 @@ imports no training code.  Submodules are imported on use (torch is only needed
 by the planner and the loop).
 """
 
-__all__ = ["protocol", "transport", "kinematics", "sim_hand", "safety", "planner", "loop", "outputs", "run", "standin_planner"]
+__all__ = ["protocol", "transport", "kinematics", "sim_hand", "safety", "planner", "loop", "outputs", "realtime", "run", "standin_planner"]

@@ -32,11 +32,10 @@ from __future__ import annotations
 
 import logging
 import math
-import os
 import threading
 import time
 from dataclasses import dataclass, field
-from typing import Callable, Sequence
+from typing import Sequence
 
 import numpy as np
 import torch
@@ -44,6 +43,7 @@ import torch
 from deploy import protocol
 from deploy.kinematics import PLANNER_FINGERS, RING_FINGER, HandModel
 from deploy.planner import LoadedPlanner
+from deploy.realtime import set_realtime
 from deploy.safety import (
     BusFault,
     DeployError,
@@ -67,7 +67,6 @@ __all__ = [
     "DeployLoop",
     "active_joints",
     "rotation_about_axis",
-    "set_realtime",
 ]
 
 log = logging.getLogger(__name__)
@@ -184,23 +183,6 @@ class RunResult:
     rotation_deg: np.ndarray = field(default_factory=lambda: np.zeros(0))
     safe_stop_errors: list[str] = field(default_factory=list)
     unknown_samples: list = field(default_factory=list)
-
-
-def set_realtime(priority: int | None) -> Callable[[], None]:
-    """Put the calling thread under SCHED_FIFO at ``priority`` (Linux); returns the undo.
-
-    Refused (no permission, not Linux): logged, and the loop runs at normal priority.
-    """
-    if priority is None or not hasattr(os, "sched_setscheduler"):
-        return lambda: None
-    try:
-        old_policy, old_param = os.sched_getscheduler(0), os.sched_getparam(0)
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(priority)))
-    except (OSError, ValueError) as err:
-        log.warning("could not set SCHED_FIFO priority %s: %s (running at normal priority)", priority, err)
-        return lambda: None
-    log.info("loop thread under SCHED_FIFO priority %d", priority)
-    return lambda: os.sched_setscheduler(0, old_policy, old_param)
 
 
 def rotation_about_axis(p0: np.ndarray, p: np.ndarray, axis: int) -> float:

@@ -41,6 +41,7 @@ import numpy as np
 
 from deploy import protocol
 from deploy.kinematics import HandModel, load_hand_model
+from deploy.realtime import set_realtime
 from deploy.transport import HAND_ACCEPTS, BusConfig, Transport, open_bus
 
 __all__ = ["FAULTS", "SimParams", "SimHand", "DEFAULT_POSE_DEG", "main"]
@@ -173,8 +174,6 @@ class SimHand:
     # -- thread ----------------------------------------------------------------
 
     def _run(self) -> None:
-        from deploy.loop import set_realtime
-
         set_realtime(self.params.rt_priority)  # this thread only; it ends with the thread
         try:
             while not self._stop.is_set():

@@ -17,6 +17,7 @@ import logging
 import os
 import tempfile
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable
@@ -105,8 +106,14 @@ class Transport:
         device_id: int = 0,
         record: bool = True,
         name: str = "host",
+        expect_echo: bool | None = None,
     ) -> None:
         self.bus = bus
+        # python-can's udp_multicast loops every sent frame back to the sender and
+        # cannot turn that off: such echoes are dropped here, not counted as unknown
+        self.expect_echo = type(bus).__name__ == "UdpMulticastBus" if expect_echo is None else expect_echo
+        self._echoes: deque[tuple[int, bytes, bool]] = deque(maxlen=256)
+        self.echoes_dropped = 0
         self.accept = tuple(accept)
         self.device_id = device_id
         self.record = record
@@ -135,6 +142,8 @@ class Transport:
         except (can.CanError, OSError) as err:
             raise BusFault(f"expected to send frame {msg.arbitration_id:#05x} on {self.name}, got {err}") from err
         self.sent += 1
+        if self.expect_echo:
+            self._echoes.append((msg.arbitration_id, bytes(msg.data or b""), msg.is_remote_frame))
         if self.record:
             self.traffic.append(msg)
 
@@ -153,6 +162,13 @@ class Transport:
         return self._accept(msg)
 
     def _accept(self, msg: can.Message) -> protocol.Frame | None:
+        if self._echoes:
+            key = (msg.arbitration_id, bytes(msg.data or b""), msg.is_remote_frame)
+            if key in self._echoes:  # our own frame back: drop it and everything sent before it
+                while self._echoes.popleft() != key:
+                    pass
+                self.echoes_dropped += 1
+                return None
         self.received += 1
         if self.record:
             self.traffic.append(msg)
