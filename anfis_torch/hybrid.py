@@ -296,7 +296,8 @@ def fit_hybrid(
         fused_limit: when ``N * S * R`` is at most this, one forward pass per epoch
             serves both the least squares and the gradient (the graph of all data
             is held in memory); above it, two streamed passes.
-        solver: ``"cholesky"``, ``"eigh"`` or a :class:`LinearSolver`.
+        solver: ``"cholesky"``, ``"eigh"``, ``"pooled"`` (ridge toward the pooled linear
+            model) or a :class:`LinearSolver`.
         ridge: relative ridge for the built-in solvers.
         restore: ``"best"`` (per system, best validation epoch, or best training
             epoch without validation data) or ``"last"``.
@@ -332,7 +333,7 @@ def fit_hybrid(
         if optimizer == "adam" and not use_scaled:
             scales = None
         optimizer = make_premise_optimizer(optimizer, params, scales, lr=lr, **kwargs)
-    solver = make_solver(solver, ridge) if isinstance(solver, str) else solver
+    solver = make_solver(solver, ridge, model.consequent.n_params) if isinstance(solver, str) else solver
     learner = HybridLearner(model, optimizer, solver, restore=restore)
 
     def batches() -> Iterator[Batch]:

@@ -16,7 +16,8 @@ from typing import Protocol
 import torch
 from torch import Tensor
 
-__all__ = ["GramAccumulator", "LinearSolver", "CholeskySolver", "EighSolver", "make_solver"]
+__all__ = ["GramAccumulator", "LinearSolver", "CholeskySolver", "EighSolver", "PooledRidgeSolver",
+           "make_solver"]
 
 
 class GramAccumulator:
@@ -111,10 +112,47 @@ class EighSolver:
         return (evecs @ (inv * proj).unsqueeze(-1)).squeeze(-1)
 
 
-def make_solver(name: str, ridge: float = 1e-10) -> LinearSolver:
-    """``"cholesky"`` (default, fast) or ``"eigh"`` (pseudo-inverse)."""
+class PooledRidgeSolver:
+    """Ridge toward the pooled linear model instead of toward zero.
+
+    Solves ``min |A theta - y|^2 + lambda |theta - T theta_g|^2`` per system, where
+    ``theta_g (P,)`` is the one linear model fitted to all data (every rule sharing
+    its consequents; since the normalised strengths sum to one, ``T theta_g``
+    reproduces that global fit) and ``T (R*P, P)`` stacks the identity ``R`` times.
+    Rules that the data constrain keep their local model; rules seen along a thin
+    data manifold only fall back to the global trend instead of extrapolating
+    wildly.  Both solves use the same Gram sums.  ``ridge`` is relative to the mean
+    Gram diagonal, like :class:`CholeskySolver`'s.
+    """
+
+    def __init__(self, n_params: int, ridge: float = 1e-6) -> None:
+        if ridge < 0 or n_params < 1:
+            raise ValueError(f"expected ridge >= 0 and n_params >= 1, got {ridge} and {n_params}")
+        self.n_params = n_params
+        self.ridge = ridge
+
+    def __call__(self, ata: Tensor, aty: Tensor) -> Tensor:
+        k = ata.shape[-1]
+        if k % self.n_params:
+            raise ValueError(f"expected R*P parameters with P = {self.n_params}, got {k}")
+        eye_p = torch.eye(self.n_params, dtype=ata.dtype, device=ata.device)
+        t = eye_p.repeat(k // self.n_params, 1)  # (R*P, P)
+        pooled = CholeskySolver(1e-12)(t.T @ ata @ t, (t.T @ aty.unsqueeze(-1)).squeeze(-1))  # (S, P)
+        prior = pooled @ t.T  # (S, R*P)
+        lam = _ridge(ata, self.ridge)  # (S, 1, 1)
+        eye = torch.eye(k, dtype=ata.dtype, device=ata.device)
+        return CholeskySolver(0.0)(ata + lam * eye, aty + lam[:, :, 0] * prior)
+
+
+def make_solver(name: str, ridge: float = 1e-10, n_params: int | None = None) -> LinearSolver:
+    """``"cholesky"`` (default, fast), ``"eigh"`` (pseudo-inverse) or ``"pooled"``
+    (ridge toward the pooled linear model; needs ``n_params`` = P)."""
     if name == "cholesky":
         return CholeskySolver(ridge)
     if name == "eigh":
         return EighSolver(ridge)
-    raise ValueError(f"expected solver 'cholesky' or 'eigh', got {name!r}")
+    if name == "pooled":
+        if n_params is None:
+            raise ValueError("expected n_params (consequent parameters per rule) for the 'pooled' solver")
+        return PooledRidgeSolver(n_params, ridge)
+    raise ValueError(f"expected solver 'cholesky', 'eigh' or 'pooled', got {name!r}")

@@ -82,3 +82,35 @@ def test_fewer_samples_than_parameters_warns_and_solves():
     with pytest.warns(UserWarning, match="10 samples for 32 consequent parameters"):
         hist = fit_hybrid(model, x, y, epochs=2, progress=False)
     assert torch.isfinite(hist.train_rmse).all()
+
+
+def test_pooled_ridge_limits():
+    from anfis_torch.lse import PooledRidgeSolver
+
+    model, x, y, theta = _known_model()
+    gram = GramAccumulator(3, model.n_consequent_params)
+    gram.add(model.design_matrix_t(x), y)
+    # lambda = 0: the plain least-squares solution
+    torch.testing.assert_close(PooledRidgeSolver(4, 0.0)(gram.ata, gram.aty),
+                               CholeskySolver(0.0)(gram.ata, gram.aty), atol=1e-8, rtol=0)
+    # lambda large: every rule gets the one global linear model, which is the
+    # least-squares fit of y on [x, 1]
+    big = PooledRidgeSolver(4, 1e8)(gram.ata, gram.aty).reshape(3, 8, 4)
+    torch.testing.assert_close(big, big[:, :1].expand_as(big), atol=1e-6, rtol=0)
+    for s in range(3):
+        xa = torch.cat([x[:, s], torch.ones(400, 1, dtype=torch.float64)], 1)
+        ref = torch.linalg.lstsq(xa, y[:, s:s + 1]).solution[:, 0]
+        torch.testing.assert_close(big[s, 0], ref, atol=1e-5, rtol=0)
+
+
+def test_pooled_ridge_keeps_an_exactly_linear_target():
+    from anfis_torch.lse import PooledRidgeSolver
+
+    model, x, _, _ = _known_model()
+    w = torch.tensor([[0.3, -1.0, 2.0, 0.5], [1.0, 1.0, 1.0, 0.0], [0.0, 0.0, 0.0, 4.0]], dtype=torch.float64)
+    y = (x * w[:, :3]).sum(-1) + w[:, 3]  # (N, S), linear in x
+    learner = HybridLearner(model, AdamPremise(model.premise_parameters()), PooledRidgeSolver(4, 1e-3))
+    learner.solve_consequents([(x, y)])
+    with torch.no_grad():
+        x_far = x * 3 - 1  # far outside the data: a linear target must still be exact
+        torch.testing.assert_close(model(x_far), (x_far * w[:, :3]).sum(-1) + w[:, 3], atol=1e-8, rtol=0)

@@ -35,7 +35,9 @@ class HybridANFISModule(L.LightningModule):
         n_mfs, mf, order: structure of every system (paper: 2 gbell MFs, first order).
         optimizer: ``"adam"`` or ``"jang"``; ``lr``: its learning rate / initial step;
         scaled: range-scaled premise coordinates (``None``: Adam yes, Jang no).
-        ridge, solver: consequent least squares.
+        ridge, solver: consequent least squares of the IK bank.
+        pp_ridge, pp_solver: the same for the PP banks (default: ridge toward the pooled
+            linear model, which a rotation in the pivot's frame is).
         restore: ``"best"`` or ``"last"``.
         select_on: what picks each system's best epoch: ``"train"`` error (MATLAB's
             ``fis``) or ``"val"`` error (MATLAB's ``chkFIS``; use with validation
@@ -48,7 +50,8 @@ class HybridANFISModule(L.LightningModule):
 
     def __init__(self, n_mfs: int = 2, mf: str = "gbell", order: int = 1, optimizer: str = "adam",
                  lr: Optional[float] = None, scaled: Optional[bool] = None, ridge: float = 1e-10,
-                 solver: str = "cholesky", restore: str = "best", select_on: str = "train",
+                 solver: str = "cholesky", pp_ridge: float = 1e-6, pp_solver: str = "pooled",
+                 restore: str = "best", select_on: str = "train",
                  dtype: str = "float64") -> None:
         super().__init__()
         if select_on not in ("train", "val"):
@@ -92,7 +95,9 @@ class HybridANFISModule(L.LightningModule):
             scales = bank.membership.scale_tensors(span) if scaled else None
             kwargs = {"scaled": scaled} if hp.optimizer == "jang" else {}
             opt = make_premise_optimizer(hp.optimizer, bank.premise_parameters(), scales, lr=hp.lr, **kwargs)
-            self.learners[name] = HybridLearner(bank, opt, make_solver(hp.solver, hp.ridge), restore=hp.restore)
+            kind, ridge = (hp.solver, hp.ridge) if name == "ik" else (hp.pp_solver, hp.pp_ridge)
+            solver = make_solver(kind, ridge, bank.consequent.n_params)
+            self.learners[name] = HybridLearner(bank, opt, solver, restore=hp.restore)
 
     def _dm(self):
         return self.trainer.datamodule

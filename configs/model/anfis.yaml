@@ -4,10 +4,12 @@ n_mfs: 2
 mf: gbell                 # gbell | gauss | tri | trap
 order: 1
 optimizer: adam           # adam | jang
-lr: 0.05                  # Adam: fraction of the input range; Jang: initial step
+lr: 0.1                   # Adam: fraction of the input range per step; Jang: initial step
 scaled: null              # range-scaled premise coordinates (null: adam yes, jang no)
-ridge: 1.0e-10
-solver: cholesky          # cholesky | eigh
+ridge: 1.0e-10            # IK bank: relative ridge
+solver: cholesky          # cholesky | eigh | pooled
+pp_ridge: 1.0e-6          # PP banks: ridge toward the pooled linear model (see README)
+pp_solver: pooled
 restore: best
 select_on: train          # best epoch per system by: train | val (with data.val_source=sequences)
 dtype: ${data.dtype}
