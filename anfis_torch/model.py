@@ -29,7 +29,8 @@ class ANFIS(nn.Module):
         n_mfs: ``M``.
         mf: ``"gbell"`` (default), ``"gauss"``, ``"tri"`` or ``"trap"``.
         order: 1 (first-order Sugeno, default) or 0.
-        eps: guard of the normalisation when no rule fires.
+        eps: total firing strength at or below which no rule counts as firing (output 0);
+            the default 0 divides by any positive total, as MATLAB does.
 
     ``forward(x)`` takes ``x: (B, D)`` (one input shared by every system) or
     ``(B, S, D)`` (one input per system) and returns ``(B, S)``.  The buffers
@@ -40,7 +41,7 @@ class ANFIS(nn.Module):
     __constants__ = ["log_domain"]
 
     def __init__(self, n_systems: int, n_inputs: int, n_mfs: int, mf: str = "gbell",
-                 order: int = 1, eps: float = 1e-12, dtype: torch.dtype | None = None,
+                 order: int = 1, eps: float = 0.0, dtype: torch.dtype | None = None,
                  device: torch.device | str | None = None) -> None:
         super().__init__()
         if mf not in MF_TYPES:

@@ -68,10 +68,12 @@ class GridRules(nn.Module):
         return w
 
 
-def normalize_firing(w: Tensor, eps: float = 1e-12) -> Tensor:
-    """Normalised strengths ``wbar = w / max(sum_r w, eps)``: ``(S, R, B) -> (S, R, B)``.
+def normalize_firing(w: Tensor, eps: float = 0.0) -> Tensor:
+    """Normalised strengths ``wbar = w / sum_r w``: ``(S, R, B) -> (S, R, B)``.
 
-    Where no rule fires the strengths stay zero (and so does the output)
-    instead of becoming NaN.
+    Like MATLAB's ``evalfis`` for any total strength above ``eps`` (default: any
+    positive one); where no rule fires the strengths stay zero (and so does the
+    output) instead of becoming NaN.
     """
-    return w / w.sum(1, keepdim=True).clamp_min(eps)
+    total = w.sum(1, keepdim=True)  # (S, 1, B)
+    return w / torch.where(total > eps, total, torch.ones_like(total))
