@@ -14,11 +14,9 @@ would execute its joints, so what it *achieves* is measured on ``FK(joints)``:
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Dict, List
 
-import numpy as np
 import torch
 from torch import Tensor
 

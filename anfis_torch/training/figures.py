@@ -5,13 +5,12 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Dict, Mapping
 
-import numpy as np
 import torch
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from ..model import ANFIS
-from ..planner import AXES, ANFISPlanner
+from ..planner import ANFISPlanner
 from .evaluation import IK_NAMES, PP_NAMES
 from .export import atomic_write
 
@@ -86,39 +85,32 @@ def plot_predicted_vs_expected(planner: ANFISPlanner, test, path_pp: Path, path_
     return tuple(figs)
 
 
-def plot_trajectories(trajs: Dict[str, dict], path: Path) -> Figure:
-    """Fingertip coordinates over the closed-loop rollout of the first grasp per axis
-    (like the paper's Figures 11-12): ANFIS (solid) and analytical (dashed)."""
+def _plot_rollouts(trajs: Dict[str, dict], path: Path, series, what: str, labels: str) -> Figure:
+    """One row per axis, one column per finger: ``series(traj, f) -> (T+1, K)`` over the
+    rollout of the first grasp, ANFIS solid and analytical dashed."""
     fig = Figure(figsize=(12, 3 * len(trajs)), layout="constrained")
     axes = fig.subplots(len(trajs), 3, squeeze=False)
     for i, (axis_name, pair) in enumerate(trajs.items()):
         for f in range(3):
             ax = axes[i][f]
             for label, style in (("anfis", "-"), ("analytical", "--")):
-                tr = pair[label]
-                p = tr.fingertips[0, :, f].numpy() * 1000  # (T+1, 3)
-                for c in range(3):
-                    ax.plot(p[:, c], style, color=f"C{c}", label=f"{'xyz'[c]} {label}" if f == 0 else None)
-            ax.set_title(f"rotation about {axis_name}: f{f + 1} fingertip (mm)", fontsize=8)
+                y = series(pair[label], f)
+                for k in range(y.shape[1]):
+                    ax.plot(y[:, k], style, color=f"C{k}",
+                            label=f"{labels.format(f=f + 1, k=k + 1, c='xyz'[k % 3])} {label}" if f == 0 else None)
+            ax.set_title(f"rotation about {axis_name}: f{f + 1} {what}", fontsize=8)
             ax.set_xlabel("step", fontsize=7)
             ax.tick_params(labelsize=7)
         axes[i][0].legend(fontsize=6, ncol=2)
     return save_figure(fig, path)
+
+
+def plot_trajectories(trajs: Dict[str, dict], path: Path) -> Figure:
+    """Fingertip coordinates over the closed-loop rollout (like the paper's Figures 11-12)."""
+    return _plot_rollouts(trajs, path, lambda tr, f: tr.fingertips[0, :, f].numpy() * 1000,
+                          "fingertip (mm)", "{c}")
 
 
 def plot_joint_trajectories(trajs: Dict[str, dict], path: Path) -> Figure:
-    """Joints of f1 (index) over the rollout (like the paper's Figure 17)."""
-    fig = Figure(figsize=(12, 3 * len(trajs)), layout="constrained")
-    axes = fig.subplots(len(trajs), 3, squeeze=False)
-    for i, (axis_name, pair) in enumerate(trajs.items()):
-        for f in range(3):
-            ax = axes[i][f]
-            for label, style in (("anfis", "-"), ("analytical", "--")):
-                q = pair[label].joints[0, :, f].numpy()  # (T+1, J)
-                for j in range(4):
-                    ax.plot(q[:, j], style, color=f"C{j}", label=f"q{f + 1}{j + 1} {label}" if f == 0 else None)
-            ax.set_title(f"rotation about {axis_name}: f{f + 1} joints (rad)", fontsize=8)
-            ax.set_xlabel("step", fontsize=7)
-            ax.tick_params(labelsize=7)
-        axes[i][0].legend(fontsize=6, ncol=2)
-    return save_figure(fig, path)
+    """Joints over the closed-loop rollout (like the paper's Figure 17)."""
+    return _plot_rollouts(trajs, path, lambda tr, f: tr.joints[0, :, f].numpy(), "joints (rad)", "q{f}{k}")

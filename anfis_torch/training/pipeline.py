@@ -16,13 +16,13 @@ import hydra
 import lightning as L
 import numpy as np
 import torch
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
 from ..planner import AXES, ANFISPlanner
 from ..robot import AllegroHand
 from ..robot.planner import AnalyticalPlanner
 from .datamodule import BANK_NAMES, RotationDataModule
-from .evaluation import IK_NAMES, PP_NAMES, closed_loop, one_step_errors
+from .evaluation import closed_loop, one_step_errors
 from .export import export_planner, save_banks, write_json
 from .figures import (plot_joint_trajectories, plot_mf_banks, plot_predicted_vs_expected,
                       plot_trajectories)
