@@ -167,26 +167,29 @@ def run_deploy(cfg: Mapping[str, Any], out_dir: str | Path, *, install_sigint: b
     loop = DeployLoop(transport, planner, model, lcfg)
     previous = None
     if install_sigint and threading.current_thread() is threading.main_thread():
+        # Ctrl-C asks the loop to stop; it stays caught until the run directory is written
         previous = signal.signal(signal.SIGINT, lambda *_: loop.request_stop())
     try:
-        log.info(
-            "deploy: running planner %s on %s (%s %s), axis %s, angle %s deg x %d cycles -> %s",
-            cfg["planner"], cfg["bus"], bcfg.interface, bcfg.channel, cfg["axis"], cfg["angle"], lcfg.cycles, out,
-        )
-        res = loop.run()
+        try:
+            log.info(
+                "deploy: running planner %s on %s (%s %s), axis %s, angle %s deg x %d cycles -> %s",
+                cfg["planner"], cfg["bus"], bcfg.interface, bcfg.channel, cfg["axis"], cfg["angle"], lcfg.cycles, out,
+            )
+            res = loop.run()
+        finally:
+            if sim is not None:
+                sim.stop()
+        extra = {
+            "bus": {"preset": str(cfg["bus"]), "interface": bcfg.interface, "channel": bcfg.channel, "bitrate": bcfg.bitrate},
+            "planner_file": str(cfg["planner"]),
+            "urdf": model.source,
+            "sim": None if sim is None else {"fault": sim.params.fault, "fault_after_s": sim.params.fault_after_s,
+                                              "garbage_sent": sim.garbage_sent, "broadcasts": sim.broadcasts},
+        }
+        write_run_dir(res, out, lcfg, transport.traffic, PLOT_FINGERS[plot], extra)
     finally:
         if previous is not None:
             signal.signal(signal.SIGINT, previous)
-        if sim is not None:
-            sim.stop()
-    extra = {
-        "bus": {"preset": str(cfg["bus"]), "interface": bcfg.interface, "channel": bcfg.channel, "bitrate": bcfg.bitrate},
-        "planner_file": str(cfg["planner"]),
-        "urdf": model.source,
-        "sim": None if sim is None else {"fault": sim.params.fault, "fault_after_s": sim.params.fault_after_s,
-                                          "garbage_sent": sim.garbage_sent, "broadcasts": sim.broadcasts},
-    }
-    write_run_dir(res, out, lcfg, transport.traffic, PLOT_FINGERS[plot], extra)
     summary = summary_dict(res)
     log.info("deploy: %s after %d cycles, %d planner steps, loop p99 %.3f ms, missed %d; run dir %s",
              summary["stop_reason"], summary["cycles"], summary["planner_steps"], summary["loop_ms"]["p99"],

@@ -22,8 +22,10 @@ from deploy_testing import assert_safe_stop_last, private_channel, quick_config,
 
 
 def test_short_rotation_tracks_and_completes(model: HandModel, standin: LoadedPlanner, tmp_path):
-    cfg = quick_config(angle_deg=2.0)
-    run = run_against_sim(model, standin, cfg)
+    # the planner waits for the fingers to be within 0.001 rad (no advance after N cycles), so the
+    # grasp reaches the peak even on a loaded machine; low friction keeps the PD deadband below that
+    cfg = quick_config(angle_deg=2.0, reach_tol=0.001, max_cycles_per_step=300)
+    run = run_against_sim(model, standin, cfg, SimParams(friction=0.002))
     res = run.result
     assert res.stop_reason == "completed", res.message
     assert res.planner_steps == cfg.total_steps == 8
@@ -37,11 +39,11 @@ def test_short_rotation_tracks_and_completes(model: HandModel, standin: LoadedPl
     assert res.final_tracking_error <= cfg.reach_tol
     # out by 2 degrees and back: the measured grasp turned and came back
     peak = res.rotation_deg[np.argmax(np.abs(res.rotation_deg))]
-    assert 1.0 < peak < 2.5, f"expected a peak rotation near 2 degrees, got {peak:.2f}"
-    # back at the grasp: fingertips within a millimetre of the last target (the PD has no
-    # integral term: friction leaves up to reach_tol per joint); rotation back within a degree
-    assert res.final_fingertip_error_m < 1e-3
-    assert abs(res.rotation_deg[-1]) < 1.0
+    assert 1.6 < peak < 2.3, f"expected a peak rotation near 2 degrees, got {peak:.2f}"
+    # back at the grasp: fingertips within 0.3 mm of the last target (the PD has no integral
+    # term: friction leaves up to reach_tol per joint); rotation back within 0.4 degrees
+    assert res.final_fingertip_error_m < 3e-4
+    assert abs(res.rotation_deg[-1]) < 0.4
     # the commanded target never moved more than the step bound per cycle
     assert np.abs(np.diff(res.commanded, axis=0)).max() <= cfg.max_target_step + 1e-12
     # every torque frame within the driver's per-joint duty limits
@@ -76,7 +78,9 @@ def test_measured_feedback_without_lookahead(model: HandModel, standin: LoadedPl
 FAULTS = {
     "silent": ("watchdog", dict(fault="silent", fault_after_s=0.1), dict(angle_deg=5.0)),
     "latency": ("watchdog", dict(fault="latency", fault_after_s=0.1, latency_ms=150.0), dict(angle_deg=5.0)),
-    "frozen_joint": ("tracking", dict(fault="frozen_joint", fault_after_s=0.05, frozen_joint=2), dict(axis=2, angle_deg=9.0)),
+    # about z, index joint 2 moves 0.33° per step: stuck, its error grows by that every step
+    "frozen_joint": ("tracking", dict(fault="frozen_joint", fault_after_s=0.05, frozen_joint=2),
+                     dict(axis=2, angle_deg=10.0, tracking_growing_steps=6)),
     "garbage": ("completed", dict(fault="garbage", fault_after_s=0.05, garbage_per_cycle=3), dict(angle_deg=1.5)),
 }
 

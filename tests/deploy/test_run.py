@@ -75,6 +75,10 @@ def test_sim_start_at_planner_centre(model: HandModel, standin):
     assert sim_start_pose(_compose(), model, standin) == DEFAULT_POSE_DEG
 
 
+# a watchdog that a loaded CI machine does not trip (60 ms), as in deploy_testing.quick_config
+TOLERANT = ("safety.watchdog_cycles=20",)
+
+
 def _cli(args, **kw):
     env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     return subprocess.Popen([sys.executable, "-m", "deploy.run", *args], cwd=REPO, env=env, text=True,
@@ -83,7 +87,7 @@ def _cli(args, **kw):
 
 def test_cli_run_directory(standin_path, tmp_path):
     run_dir = tmp_path / "deep" / "run"
-    p = _cli([f"planner={standin_path}", "axis=x", "angle=1", "cycles=1", "bus=sim", f"hydra.run.dir={run_dir}"])
+    p = _cli([f"planner={standin_path}", "axis=x", "angle=1", "cycles=1", "bus=sim", f"hydra.run.dir={run_dir}", *TOLERANT])
     out, _ = p.communicate(timeout=120)
     assert p.returncode == 0, out
     assert "stop_reason=completed" in out
@@ -95,7 +99,7 @@ def test_cli_run_directory(standin_path, tmp_path):
 
 def test_cli_ctrl_c_stops_safely(standin_path, tmp_path):
     run_dir = tmp_path / "run"
-    p = _cli([f"planner={standin_path}", "angle=10", "cycles=50", f"hydra.run.dir={run_dir}"])
+    p = _cli([f"planner={standin_path}", "angle=10", "cycles=50", f"hydra.run.dir={run_dir}", *TOLERANT])
     lines = []
     for line in p.stdout:  # wait until the loop runs
         lines.append(line)
