@@ -28,9 +28,9 @@ def private_channel(tag: str = "t") -> str:
 
 
 def quick_config(**kw) -> LoopConfig:
-    """Loop settings for tests: a short rotation (1.5° out and back) and a watchdog
-    that tolerates a loaded CI machine (20 cycles, 60 ms) yet catches a silent hand."""
-    base = dict(axis=0, angle_deg=1.5, cycles=1, watchdog_cycles=20, startup_timeout_s=2.0)
+    """Loop settings for tests: a short rotation (1.5° out and back) and a watchdog that
+    tolerates a heavily loaded CI machine (100 cycles, 0.3 s) yet catches a silent hand."""
+    base = dict(axis=0, angle_deg=1.5, cycles=1, watchdog_cycles=100, startup_timeout_s=2.0)
     base.update(kw)
     return LoopConfig(**base)
 

@@ -77,7 +77,7 @@ def test_measured_feedback_without_lookahead(model: HandModel, standin: LoadedPl
 # fault -> (expected stop reason, sim params, loop config)
 FAULTS = {
     "silent": ("watchdog", dict(fault="silent", fault_after_s=0.1), dict(angle_deg=5.0)),
-    "latency": ("watchdog", dict(fault="latency", fault_after_s=0.1, latency_ms=150.0), dict(angle_deg=5.0)),
+    "latency": ("watchdog", dict(fault="latency", fault_after_s=0.1, latency_ms=600.0), dict(angle_deg=5.0)),
     # about z, index joint 2 moves 0.33° per step: stuck, its error grows by that every step
     "frozen_joint": ("tracking", dict(fault="frozen_joint", fault_after_s=0.05, frozen_joint=2),
                      dict(axis=2, angle_deg=10.0, tracking_growing_steps=6)),

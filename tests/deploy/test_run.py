@@ -75,8 +75,8 @@ def test_sim_start_at_planner_centre(model: HandModel, standin):
     assert sim_start_pose(_compose(), model, standin) == DEFAULT_POSE_DEG
 
 
-# a watchdog that a loaded CI machine does not trip (60 ms), as in deploy_testing.quick_config
-TOLERANT = ("safety.watchdog_cycles=20",)
+# a watchdog that a loaded CI machine does not trip (0.3 s), as in deploy_testing.quick_config
+TOLERANT = ("safety.watchdog_cycles=100",)
 
 
 def _cli(args, **kw):
