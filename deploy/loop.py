@@ -154,8 +154,14 @@ class RunResult:
     """Everything a run produced (see :func:`deploy.outputs.write_run_dir`).
 
     time: (C,) s since the first cycle; measured, commanded, torque: (C, 16).
-    loop_s: (C,) compute time per cycle (set complete -> torque frames sent).
+    loop_s: (C,) compute time per cycle: from the moment the fourth position frame
+        of a set is decoded to the moment the four torque frames are sent (FK,
+        planner when it steps, safety, PD, gravity, encoding, sending).
     busy_s: (C,) all work of the cycle (also the planner look-ahead after sending).
+    missed_cycles = deadline_misses + superseded_sets: cycles whose torques left
+        more than one period after the hand sent the set (or whose work took longer
+        than a period), and sets never acted on because a newer one was queued.
+    max_tracking_error: max over cycles of |commanded - measured| on the 12 planner joints (rad).
     """
 
     stop_reason: str = "completed"
@@ -346,7 +352,7 @@ class DeployLoop:
         act, act_idx = self.active, self.active_arr
         q = np.zeros(16)
         self.watchdog.feed(time.perf_counter() + cfg.startup_timeout_s)  # first set may take a while
-        self._next_set(q, res)
+        stamp = self._next_set(q, res)
         self.watchdog.feed(time.perf_counter())
         check_measured_limits(q, model.lower, model.upper, cfg.measured_limit_margin)
         q0 = q.copy()
@@ -364,7 +370,6 @@ class DeployLoop:
         x_prev, xf = q0.copy(), q0 * (2 * _FILTER_B / (1.0 - _FILTER_A))
         v_prev, vf = np.zeros(16), np.zeros(16)
         dt = self.period_s
-        lo_ring = slice(4 * RING_FINGER, 4 * RING_FINGER + 4)
         total = cfg.total_steps
         steps = 0
         since_step = 0
@@ -380,7 +385,6 @@ class DeployLoop:
         t_first = time.perf_counter()
         t_end = None if cfg.max_run_s is None else t_first + cfg.max_run_s
         self.started.set()
-        stamp = 0.0
         first = True
         try:
             while True:
@@ -440,6 +444,7 @@ class DeployLoop:
                 for f in range(4):
                     self.transport.send(protocol.encode_torque(f, tau[4 * f : 4 * f + 4], self.hardware_major, dev))
                 t1 = time.perf_counter()
+                sent_wall = time.time()
                 # look ahead: with predicted feedback the next planner input is known, so the
                 # next step is computed now, after the torque frames went out
                 if cfg.lookahead and cfg.planner_feedback == "predicted" and lookahead is None and steps < total:
@@ -448,8 +453,10 @@ class DeployLoop:
                 loop_s.append(t1 - t0)
                 busy_s.append(t2 - t0)
                 stepped.append(did_step)
-                late = stamp and abs(time.time() - stamp) < 1.0 and time.time() - stamp > self.period_s
-                if t2 - t0 > self.period_s or late:
+                # missed: torques later than one period after the hand sent the set (hand clock on
+                # the same epoch, i.e. within a second), or the cycle's work longer than a period
+                late = abs(sent_wall - stamp) < 1.0 and sent_wall - stamp > self.period_s
+                if late or t2 - t0 > self.period_s:
                     res.deadline_misses += 1
                 rows_t.append(t0 - t_first)
                 rows_q.append(q.copy())

@@ -2,7 +2,8 @@
 
 * ``summary.json``: the contract ``{"stop_reason", "cycles", "planner_steps",
   "loop_ms": {"p50", "p99", "max"}, "missed_cycles", "max_tracking_error_rad",
-  "unknown_frames"}`` and nothing else;
+  "unknown_frames"}`` and nothing else (definitions: :class:`deploy.loop.RunResult`;
+  ``loop_ms`` are 0.0 when no cycle ran);
 * ``run_info.json``: the rest (stop message, hand information, timing detail,
   rotation reached, unknown-frame samples, configuration);
 * ``joints.csv``: time, measured and commanded joints (rad), torques (N·m nominal);
