@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import threading
+from pathlib import Path
 
 import can
 import numpy as np
@@ -235,3 +236,32 @@ def test_no_hand_on_the_bus(model: HandModel, standin: LoadedPlanner):
 
 def test_stop_reasons_are_the_contract():
     assert STOP_REASONS == ("completed", "watchdog", "limit", "planner", "tracking", "operator", "bus_error")
+
+
+GOLDEN = Path(__file__).resolve().parent / "golden"
+
+
+def _key(m: can.Message) -> tuple:
+    return (m.arbitration_id, m.is_rx, m.is_remote_frame, m.dlc, bytes(m.data))
+
+
+def _distinct(keys: list[tuple]) -> list[tuple]:
+    """Drop repeats of a frame (start-up requests are asked again every 0.1 s on a slow bus)."""
+    out: list[tuple] = []
+    for k in keys:
+        if k not in out:
+            out.append(k)
+    return out
+
+
+def test_start_up_and_shut_down_match_the_recorded_transcript(model: HandModel, standin: LoadedPlanner):
+    """Recorded with the simulated hand (tests/deploy/golden/*.asc): the V4 driver's start-up
+    (servo off, RTR hand info, RTR serial, periods 3/0/0 ms, servo on) and our safe stop."""
+    run = run_against_sim(model, standin, quick_config())
+    traffic = run.transport.traffic
+    first_pos = next(i for i, m in enumerate(traffic) if m.is_rx and m.arbitration_id in (0x080, 0x084, 0x088, 0x08C))
+    start = [_key(m) for m in traffic[:first_pos]]
+    stop_at = max(i for i, m in enumerate(traffic) if not m.is_rx and m.arbitration_id == 0x204)
+    stop = [_key(m) for m in traffic[stop_at:] if not m.is_rx]
+    assert _distinct(start) == [_key(m) for m in can.ASCReader(str(GOLDEN / "startup.asc"))]
+    assert stop == [_key(m) for m in can.ASCReader(str(GOLDEN / "shutdown.asc"))]
