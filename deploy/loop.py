@@ -2,7 +2,9 @@
 
 Start-up follows the V4 driver (``AllegroHandDrv.cpp``): drain the receive
 queue, servo off, ask for hand information and serial number, set the
-position period (3 ms, IMU and temperature off), servo on.
+position period (3 ms, IMU and temperature off), servo on -- except that servo
+on waits for the first position set, which must lie inside the joint limits
+and the planner's training range (else the run stops with the servo never on).
 
 Each cycle, when all four fingers' position frames have arrived (the driver's
 4-bit mask):
@@ -269,7 +271,7 @@ class DeployLoop:
         self.clip = TorqueClip(self.hardware_major, self.cfg.torque_scale)
         log.info("hand %s hardware %#06x firmware %#06x, K = %d", res.serial, info.hardware_version, info.firmware_version, self.k)
         t.send(protocol.encode_set_periods(self.cfg.period_ms, 0, 0, t.device_id))
-        t.send(protocol.encode_system_on(t.device_id))
+        # servo on follows in _loop, once the first position set passed the checks
 
     # -- frame sets --------------------------------------------------------------
 
@@ -353,7 +355,6 @@ class DeployLoop:
         q = np.zeros(16)
         self.watchdog.feed(time.perf_counter() + cfg.startup_timeout_s)  # first set may take a while
         stamp = self._next_set(q, res)
-        self.watchdog.feed(time.perf_counter())
         check_measured_limits(q, model.lower, model.upper, cfg.measured_limit_margin)
         q0 = q.copy()
         goal = self.shaper.clamp(q0)
@@ -363,6 +364,11 @@ class DeployLoop:
         cmd = self.shaper.clamp(q0)
         tips0 = model.fingertips(q0)  # (F, 3)
         self.guard.check_input(tips0)
+        # the start pose is within the limits and the planner's range: servo on, and act on the
+        # next set (the first one is old by now)
+        self.transport.send(protocol.encode_system_on(self.transport.device_id))
+        self.watchdog.feed(time.perf_counter())
+        stamp = self._next_set(q, res)
         predicted = tips0.copy()
         # filter state (driver): previous raw / filtered position and velocity
         # start the filter at its fixed point: its DC gain is 2 * 0.198 / (1 - 0.6) = 0.99, so a

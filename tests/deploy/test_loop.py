@@ -159,6 +159,8 @@ def test_input_outside_training_range_stops(model: HandModel, standin_path, tmp_
     torch.jit.save(narrow, str(tmp_path / "narrow.pt"))
     run = run_against_sim(model, load_planner(tmp_path / "narrow.pt"), quick_config())
     assert run.result.stop_reason == "planner" and "training range" in run.result.message
+    assert run.sim.servo_on_since is None, "expected the servo never switched on for a start pose the planner never saw"
+    assert run.result.cycles == 0
     assert_safe_stop_last(run)
 
 
@@ -256,11 +258,14 @@ def _distinct(keys: list[tuple]) -> list[tuple]:
 
 def test_start_up_and_shut_down_match_the_recorded_transcript(model: HandModel, standin: LoadedPlanner):
     """Recorded with the simulated hand (tests/deploy/golden/*.asc): the V4 driver's start-up
-    (servo off, RTR hand info, RTR serial, periods 3/0/0 ms, servo on) and our safe stop."""
+    (servo off, RTR hand info, RTR serial, periods 3/0/0 ms, then servo on once the first
+    position set passed the checks) and our safe stop."""
     run = run_against_sim(model, standin, quick_config())
     traffic = run.transport.traffic
-    first_pos = next(i for i, m in enumerate(traffic) if m.is_rx and m.arbitration_id in (0x080, 0x084, 0x088, 0x08C))
-    start = [_key(m) for m in traffic[:first_pos]]
+    servo_on = next(i for i, m in enumerate(traffic) if not m.is_rx and m.arbitration_id == 0x100)
+    positions = (0x080, 0x084, 0x088, 0x08C)  # streaming starts before servo on: how many came is timing
+    start = [_key(m) for m in traffic[: servo_on + 1] if m.arbitration_id not in positions]
+    assert {m.arbitration_id for m in traffic[:servo_on] if m.is_rx} >= set(positions)  # servo on after a full set
     stop_at = max(i for i, m in enumerate(traffic) if not m.is_rx and m.arbitration_id == 0x204)
     stop = [_key(m) for m in traffic[stop_at:] if not m.is_rx]
     assert _distinct(start) == [_key(m) for m in can.ASCReader(str(GOLDEN / "startup.asc"))]
