@@ -12,7 +12,8 @@ Each cycle, when all four fingers' position frames have arrived (the driver's
 1. decode the 16 joints; check them against the URDF limits (+ margin);
 2. velocity by the driver's filter (``allegro_node.cpp``:
    ``x_f = 0.6 x_f' + 0.198 x' + 0.198 x``, applied to the position and again
-   to its difference quotient);
+   to its difference quotient), dividing by the time between the hand's
+   stamps of the two sets (the driver's fixed 3 ms when they run on time);
 3. when the planner's fingers reached the last target (or after
    ``max_cycles_per_step`` cycles) advance the planner one 0.5° step: its input
    is the fingertips, by FK of the measured joints at the start and then the
@@ -375,7 +376,6 @@ class DeployLoop:
         # filtered position started at q0 would read as a velocity of -0.0033 q0 / dt
         x_prev, xf = q0.copy(), q0 * (2 * _FILTER_B / (1.0 - _FILTER_A))
         v_prev, vf = np.zeros(16), np.zeros(16)
-        dt = self.period_s
         total = cfg.total_steps
         steps = 0
         since_step = 0
@@ -392,11 +392,18 @@ class DeployLoop:
         t_end = None if cfg.max_run_s is None else t_first + cfg.max_run_s
         self.started.set()
         first = True
+        prev_stamp = stamp
         try:
             while True:
                 if not first:
                     stamp = self._next_set(q, res)
                 first = False
+                # time between the sets from the hand's stamps: the driver divides by its fixed 3 ms,
+                # which after a stall (skipped sets) would read the jump as a huge velocity and kick
+                # the fingers through the D term
+                gap = stamp - prev_stamp
+                dt = min(max(gap, 0.5 * self.period_s), 20 * self.period_s) if 0.0 < gap < 1.0 else self.period_s
+                prev_stamp = stamp
                 t0 = time.perf_counter()
                 self.watchdog.feed(t0)
                 if self._stop.is_set():

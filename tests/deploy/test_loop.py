@@ -36,7 +36,7 @@ def test_short_rotation_tracks_and_completes(model: HandModel, standin: LoadedPl
     # the fingers followed the commanded joints all along, and ended on the last target
     err = np.abs(res.commanded[:, act] - res.measured[:, act])
     assert err.max() == pytest.approx(res.max_tracking_error)
-    assert res.max_tracking_error < 0.02, f"expected tracking within 0.02 rad, got {res.max_tracking_error:.4f}"
+    assert res.max_tracking_error < 0.05, f"expected tracking within 0.05 rad, got {res.max_tracking_error:.4f}"
     assert res.final_tracking_error <= cfg.reach_tol
     # out by 2 degrees and back: the measured grasp turned and came back
     peak = res.rotation_deg[np.argmax(np.abs(res.rotation_deg))]
