@@ -2,30 +2,12 @@
 
 import json
 import math
-from pathlib import Path
 
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
 from hydra.utils import instantiate
 
-CONFIGS = Path(__file__).resolve().parents[2] / "configs"
-
-
-def _compose(overrides):
-    with initialize_config_dir(config_dir=str(CONFIGS), version_base="1.3"):
-        return compose(config_name="train", overrides=overrides)
-
-
-@pytest.fixture(scope="module")
-def smoke_run(tmp_path_factory):
-    from anfis_torch.training import run
-
-    root = tmp_path_factory.mktemp("run")
-    cfg = _compose(["experiment=smoke", f"run_dir={root / 'out'}", f"data.cache_dir={root / 'cache'}"])
-    report = run(cfg)
-    return root / "out", report
-
+from .conftest import compose_train as _compose
 
 def test_run_directory_contract(smoke_run):
     out, report = smoke_run
