@@ -33,6 +33,7 @@ Shapes: joint vectors (16,) URDF order; fingertips (F, 3); planner joints (F, J)
 
 from __future__ import annotations
 
+import gc
 import logging
 import math
 import threading
@@ -120,6 +121,7 @@ class LoopConfig:
     tracking_min_error: float = 0.03
     max_run_s: float | None = None
     rt_priority: int | None = None  # SCHED_FIFO priority of the loop thread (Linux), None: leave as is
+    gc_off: bool = True  # no garbage collection during the run (gc.freeze + gc.disable)
 
     def __post_init__(self) -> None:
         if self.axis not in (0, 1, 2):
@@ -331,6 +333,12 @@ class DeployLoop:
         torch_threads = torch.get_num_threads()
         torch.set_num_threads(1)
         restore_sched = set_realtime(self.cfg.rt_priority)
+        gc_was_on = gc.isenabled()
+        if self.cfg.gc_off:
+            # a full collection of a big heap stalls the thread for 100+ ms: move what exists to the
+            # permanent generation and collect nothing during the run (per-cycle garbage is acyclic)
+            gc.freeze()
+            gc.disable()
         try:
             self.planner.warm_up(self.cfg.axis)
             self._startup(res)
@@ -346,6 +354,10 @@ class DeployLoop:
             res.safe_stop_errors = safe_stop(self.transport, self.hardware_major)
             torch.set_num_threads(torch_threads)
             restore_sched()
+            if self.cfg.gc_off:
+                gc.unfreeze()
+                if gc_was_on:
+                    gc.enable()
             res.unknown_frames = self.transport.unknown_frames
             res.unknown_samples = list(self.transport.unknown_samples)
         return res

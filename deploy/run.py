@@ -68,6 +68,7 @@ def loop_config(cfg: Mapping[str, Any]) -> LoopConfig:
         startup_timeout_s=float(_get(c, "startup_timeout_s", 1.0)),
         max_run_s=None if _get(c, "max_run_s") is None else float(c["max_run_s"]),
         rt_priority=None if _get(c, "rt_priority") is None else int(c["rt_priority"]),
+        gc_off=bool(_get(c, "gc_off", True)),
         target_margin=float(_get(s, "target_margin_rad", 0.005)),
         max_target_step=float(_get(s, "max_target_step_rad", 0.01)),
         limit_tolerance=float(_get(s, "limit_tolerance_rad", 0.05)),

@@ -44,6 +44,7 @@ control:
   startup_timeout_s: 1.0     # hand information and serial number asked every 0.1 s until then
   max_run_s: null             # stop (as operator) after this many seconds
   rt_priority: null           # e.g. 50: SCHED_FIFO for the loop thread (Linux, needs the right)
+  gc_off: true                # no Python garbage collection during the run (a full one stalls 100+ ms)
 
 safety:
   target_margin_rad: 0.005        # targets kept this far inside the URDF limits

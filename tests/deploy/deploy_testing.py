@@ -76,7 +76,8 @@ def run_against_sim(
 def assert_safe_stop_last(run: SimRun) -> None:
     """Zero torque on all four fingers, then servo off: the last frames the PC put on the bus,
     and the last commands the hand received; the hand ends with servo off and zero duty."""
-    host = [m for m in run.bus_frames if protocol.is_host_to_hand(m)]
+    garbage = protocol.encode_set_periods(7, 7, 7)  # the simulated hand's own PC -> hand garbage frame
+    host = [m for m in run.bus_frames if protocol.is_host_to_hand(m) and bytes(m.data) != bytes(garbage.data)]
     assert len(host) >= 5, f"expected at least 5 frames from the PC, got {len(host)}"
     last = [protocol.decode(m) for m in host[-5:]]
     expected = [protocol.TorqueCommand(f, (0, 0, 0, 0)) for f in range(4)] + [protocol.SystemOff()]

@@ -40,7 +40,10 @@ def test_short_rotation_tracks_and_completes(model: HandModel, standin: LoadedPl
     assert res.final_tracking_error <= cfg.reach_tol
     # out by 2 degrees and back: the measured grasp turned and came back
     peak = res.rotation_deg[np.argmax(np.abs(res.rotation_deg))]
-    assert 1.4 < peak < 2.6, f"expected a peak rotation near 2 degrees, got {peak:.2f}"  # 1.64 typical: 0.001 rad per joint reads as ~0.3°
+    assert 1.4 < peak < 2.6, (
+        f"expected a peak rotation near 2 degrees, got {peak:.2f} (missed {res.missed_cycles}, "
+        f"superseded {res.superseded_sets}, loop max {res.loop_s.max() * 1e3:.1f} ms, cycles {res.cycles})"
+    )  # 1.64 typical: 0.001 rad per joint reads as ~0.3°
     # back at the grasp: fingertips within 0.3 mm of the last target (the PD has no integral
     # term: friction leaves up to reach_tol per joint); rotation back within 0.4 degrees
     assert res.final_fingertip_error_m < 3e-4
