@@ -20,7 +20,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from deploy.kinematics import HandModel, load_hand_model
+from deploy.kinematics import PLANNER_FINGERS, HandModel, load_hand_model
 from deploy.loop import KD_DEFAULT, KP_DEFAULT, DeployLoop, LoopConfig
 from deploy.outputs import summary_dict, write_run_dir
 from deploy.planner import LoadedPlanner, load_planner
@@ -106,8 +106,9 @@ def sim_start_pose(cfg: Mapping[str, Any], model: HandModel, planner: LoadedPlan
     """The simulated hand's start pose in degrees (16,).
 
     ``sim.initial_pose_deg`` if given, else ``sim.start``: ``default`` (the
-    built-in grasp) or ``planner_centre`` (IK of the planner fingers to the centre
-    of the planner's training input box, from the built-in grasp).
+    built-in grasp) or ``planner_centre``: the planner's own joints near the centre
+    of its training input box (IK to the centre from the built-in grasp, checked
+    reachable, then one planner step out and back about the run's axis).
     """
     s = cfg.get("sim", {}) or {}
     if s.get("initial_pose_deg") is not None:
@@ -121,7 +122,14 @@ def sim_start_pose(cfg: Mapping[str, Any], model: HandModel, planner: LoadedPlan
     q, err = model.solve_fingertips(np.radians(DEFAULT_POSE_DEG), centre, iters=500)
     if err > 1e-6:
         raise ValueError(f"expected the planner's input centre to be reachable, got an IK residual of {err * 1e3:.3f} mm")
-    return tuple(float(v) for v in np.degrees(q))
+    # a 4-joint finger reaches a point in many postures: take the planner's own, from one step
+    # out and back about the run's axis, so its first step does not swing the fingers to it
+    axis = AXES.get(str(cfg.get("axis", "x")).lower(), 0)
+    tips, _ = planner(centre, axis, 1)
+    _, joints = planner(tips, axis, -1)  # (F, J)
+    for k, f in enumerate(PLANNER_FINGERS):
+        q[4 * f : 4 * f + 4] = joints[k]
+    return tuple(float(v) for v in np.degrees(np.clip(q, model.lower, model.upper)))
 
 
 def sim_params(cfg: Mapping[str, Any], pose_deg: tuple[float, ...] = DEFAULT_POSE_DEG) -> SimParams:

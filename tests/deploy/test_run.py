@@ -71,7 +71,13 @@ def test_sim_start_at_planner_centre(model: HandModel, standin):
     c = _compose(["sim.start=planner_centre"])
     pose = np.radians(sim_start_pose(c, model, standin))
     centre = (standin.input_lower + standin.input_upper) / 2
-    np.testing.assert_allclose(model.fingertips(pose), centre, atol=1e-6)
+    tips = model.fingertips(pose)
+    # on the planner's own path (the stand-in snaps the centre to its path), inside its box
+    assert np.all(tips > standin.input_lower) and np.all(tips < standin.input_upper)
+    assert np.linalg.norm(tips - centre, axis=1).max() < 0.01
+    # the pose is the planner's: its next step moves the joints by one step only
+    _, joints = standin(model.fingertips(pose), 0, 1)
+    assert np.abs(joints - np.stack([pose[4 * f : 4 * f + 4] for f in (0, 3, 1)])).max() < 0.02
     assert sim_start_pose(_compose(), model, standin) == DEFAULT_POSE_DEG
 
 
