@@ -278,7 +278,7 @@ class DeployLoop:
 
     # -- frame sets --------------------------------------------------------------
 
-    def _take(self, frame: protocol.Positions, res: RunResult) -> bool:
+    def _take(self, frame: protocol.Positions) -> bool:
         """Add one position frame to the set being assembled; True when it completes the set."""
         f = frame.finger
         self._asm[4 * f : 4 * f + 4] = frame.radians
@@ -298,7 +298,7 @@ class DeployLoop:
         t = self.transport
         complete = 0
         for frame in t.read_available():
-            if isinstance(frame, protocol.Positions) and self._take(frame, res):
+            if isinstance(frame, protocol.Positions) and self._take(frame):
                 complete += 1
                 q[:] = self._asm
         if complete:
@@ -312,7 +312,7 @@ class DeployLoop:
             if remaining <= 0:
                 raise self.watchdog.trip(now, [f for f in range(4) if self._mask >> f & 1])
             frame = t.poll(min(remaining, 0.05))
-            if isinstance(frame, protocol.Positions) and self._take(frame, res):
+            if isinstance(frame, protocol.Positions) and self._take(frame):
                 q[:] = self._asm
                 return self._set_stamp
 
@@ -399,7 +399,6 @@ class DeployLoop:
         busy_s: list[float] = []
         stepped: list[bool] = []
         lookahead: tuple[int, np.ndarray, np.ndarray] | None = None
-        step_err = 0.0
         t_first = time.perf_counter()
         t_end = None if cfg.max_run_s is None else t_first + cfg.max_run_s
         self.started.set()

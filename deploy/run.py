@@ -158,6 +158,9 @@ def run_deploy(cfg: Mapping[str, Any], out_dir: str | Path, *, install_sigint: b
     """One deploy session from a config mapping; writes the run directory and returns the summary."""
     out = Path(out_dir)
     model = load_hand_model(cfg.get("urdf"))
+    if not model.masses.sum() > 0:
+        log.warning("the URDF %s has no link inertials: gravity compensation (and the simulated hand's gravity) is zero",
+                    model.source)
     planner = load_planner(cfg["planner"])
     lcfg = loop_config(cfg)
     bcfg = bus_config(cfg)
@@ -192,6 +195,7 @@ def run_deploy(cfg: Mapping[str, Any], out_dir: str | Path, *, install_sigint: b
             "bus": {"preset": str(cfg["bus"]), "interface": bcfg.interface, "channel": bcfg.channel, "bitrate": bcfg.bitrate},
             "planner_file": str(cfg["planner"]),
             "urdf": model.source,
+            "finger_mass_kg": float(model.masses.sum()),
             "sim": None if sim is None else {"fault": sim.params.fault, "fault_after_s": sim.params.fault_after_s,
                                               "garbage_sent": sim.garbage_sent, "broadcasts": sim.broadcasts},
         }
