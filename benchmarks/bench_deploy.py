@@ -37,10 +37,9 @@ from deploy.run import run_deploy  # noqa: E402
 from deploy.standin_planner import save_standin_planner  # noqa: E402
 
 
-def micro(planner_path: str) -> dict[str, float]:
+def micro(planner_path: str, model) -> dict[str, float]:
     """Hot per-call times (µs, best of 5 blocks) of the pieces of one cycle."""
     torch.set_num_threads(1)
-    model = load_hand_model()
     planner = load_planner(planner_path)
     planner.warm_up(0)
     q = (model.lower + model.upper) / 2
@@ -98,21 +97,24 @@ def main() -> int:
     ap.add_argument("--cycles", type=int, default=2)
     ap.add_argument("--udp", action="store_true", help="also run with the hand in another process (udp_multicast)")
     ap.add_argument("--rt", type=int, default=None, help="also run with SCHED_FIFO at this priority (loop and hand threads)")
+    ap.add_argument("--urdf", default=None, help="another URDF (e.g. one with link inertials) for the hand and the sim")
     ap.add_argument("--out", default=str(REPO / "runs" / "bench_deploy"))
     args = ap.parse_args()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    planner = args.planner or str(save_standin_planner(out / "planner_standin.pt", max_deg=max(args.angle, 10.0)))
+    model = load_hand_model(args.urdf)
+    planner = args.planner or str(save_standin_planner(out / "planner_standin.pt", model=model, max_deg=max(args.angle, 10.0)))
     base = {
         "planner": planner, "axis": args.axis, "sense": 1, "angle": args.angle, "step": 0.5, "cycles": args.cycles,
         "bus": "sim", "channel": None, "bitrate": 1_000_000, "device_id": 0,
         "buses": {"sim": {"interface": "virtual", "channel": "bench-sim"},
                   "udp_multicast": {"interface": "udp_multicast", "channel": "239.74.163.2", "port": 43911}},
-        "urdf": None, "control": {}, "safety": {}, "sim": {"start": args.start}, "plot_finger": "f1",
+        "urdf": args.urdf, "control": {}, "safety": {}, "sim": {"start": args.start}, "plot_finger": "f1",
     }
     load = os.getloadavg()
     report = {"machine": {"cpus": os.cpu_count(), "loadavg_before": [round(v, 2) for v in load], "torch": torch.__version__},
-              "micro_us": {k: round(v, 1) for k, v in micro(planner).items()},
+              "finger_mass_kg": round(float(model.masses.sum()), 4),
+              "micro_us": {k: round(v, 1) for k, v in micro(planner, model).items()},
               "in_process_sim": session(base, out / "in_process")}
     if args.rt is not None:
         rt = dict(base, control={"rt_priority": args.rt}, sim={"start": args.start, "rt_priority": args.rt})
