@@ -64,7 +64,7 @@ sim:                    # only for bus=sim
   latency_ms: 20.0
   frozen_joint: 1
   garbage_per_cycle: 2
-  start: default        # default: built-in three-finger grasp; planner_centre: IK to the centre of the planner's training box
+  start: planner_centre # planner_centre: IK to the centre of the planner's training box; default: a built-in three-finger grasp
   initial_pose_deg: null  # or 16 angles (degrees, URDF order): overrides start
   armature: 1.0e-3
   damping: 0.02

@@ -78,7 +78,8 @@ def test_sim_start_at_planner_centre(model: HandModel, standin):
     # the pose is the planner's: its next step moves the joints by one step only
     _, joints = standin(model.fingertips(pose), 0, 1)
     assert np.abs(joints - np.stack([pose[4 * f : 4 * f + 4] for f in (0, 3, 1)])).max() < 0.02
-    assert sim_start_pose(_compose(), model, standin) == DEFAULT_POSE_DEG
+    assert sim_start_pose(_compose(["sim.start=default"]), model, standin) == DEFAULT_POSE_DEG
+    assert sim_start_pose(_compose(), model, standin) == sim_start_pose(c, model, standin)  # the default
 
 
 # a watchdog that a loaded CI machine does not trip (0.3 s), as in deploy_testing.quick_config

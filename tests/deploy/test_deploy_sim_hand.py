@@ -123,7 +123,8 @@ def test_torque_drives_joint_to_stop(model: HandModel):
 
 
 def test_servo_off_ignores_torque(model: HandModel):
-    hand, pc = _hand_and_pc(model)
+    # no gravity here: the fingers would sag under it with the servo off, which is not what is tested
+    hand, pc = _hand_and_pc(model, gravity=(0.0, 0.0, 0.0))
     with hand:
         try:
             pc.send(protocol.encode_set_periods(3))

@@ -5,17 +5,28 @@
   allegro_hand_ros_v4 description (commit b19b18e); see README.md for the
   provenance of every number, the frames and what differs from the source.
   Joint origins, axes, limits and dynamics: SimLab values, Copyright (c) 2016,
-  SimLab, BSD-3-Clause. Collision shapes: our own coarse approximation.
-  No visuals, no inertials (kinematic use only).
+  SimLab, BSD-3-Clause. Link masses: SimLab values. Collision shapes, centres
+  of mass and inertia tensors: ours (uniform solids of the collision shapes).
+  No visuals.
 -->
 <robot name="allegro_hand_right">
   <link name="palm_link">
+    <inertial>
+      <origin xyz="-0.0095 0.0 -0.0475" rpy="0 0 0"/>
+      <mass value="0.4154"/>
+      <inertia ixx="7.312771e-04" ixy="0" ixz="0" iyy="3.678021e-04" iyz="0" izz="4.742483e-04"/>
+    </inertial>
     <collision>
       <origin xyz="-0.0095 0.0 -0.0475" rpy="0 0 0"/>
       <geometry><box size="0.04 0.11 0.095"/></geometry>
     </collision>
   </link>
   <link name="link_0.0">
+    <inertial>
+      <origin xyz="0.0 0.0 0.0082" rpy="0 0 0"/>
+      <mass value="0.0119"/>
+      <inertia ixx="1.044185e-06" ixy="0" ixz="0" iyy="6.633853e-07" iyz="0" izz="1.174133e-06"/>
+    </inertial>
     <collision>
       <origin xyz="0 0 0.00820" rpy="0 0 0"/>
       <geometry><box size="0.02 0.028 0.0164"/></geometry>
@@ -30,6 +41,11 @@
     <dynamics damping="3" friction="10"/>
   </joint>
   <link name="link_1.0">
+    <inertial>
+      <origin xyz="0.0 0.0 0.027" rpy="0 0 0"/>
+      <mass value="0.065"/>
+      <inertia ixx="2.004167e-05" ixy="0" ixz="0" iyy="1.796167e-05" iyz="0" izz="6.413333e-06"/>
+    </inertial>
     <collision>
       <origin xyz="0 0 0.02700" rpy="0 0 0"/>
       <geometry><box size="0.02 0.028 0.054"/></geometry>
@@ -44,6 +60,11 @@
     <dynamics damping="3" friction="5"/>
   </joint>
   <link name="link_2.0">
+    <inertial>
+      <origin xyz="0.0 0.0 0.0192" rpy="0 0 0"/>
+      <mass value="0.0355"/>
+      <inertia ixx="6.681573e-06" ixy="0" ixz="0" iyy="5.545573e-06" iyz="0" izz="3.502667e-06"/>
+    </inertial>
     <collision>
       <origin xyz="0 0 0.01920" rpy="0 0 0"/>
       <geometry><box size="0.02 0.028 0.0384"/></geometry>
@@ -58,6 +79,11 @@
     <dynamics damping="8" friction="10"/>
   </joint>
   <link name="link_3.0">
+    <inertial>
+      <origin xyz="0.0 0.0 0.01335" rpy="0 0 0"/>
+      <mass value="0.0096"/>
+      <inertia ixx="1.197512e-06" ixy="0" ixz="0" iyy="8.903120e-07" iyz="0" izz="9.472000e-07"/>
+    </inertial>
     <collision>
       <origin xyz="0 0 0.01335" rpy="0 0 0"/>
       <geometry><box size="0.02 0.028 0.0267"/></geometry>
@@ -72,6 +98,11 @@
     <dynamics damping="10" friction="12"/>
   </joint>
   <link name="link_4.0">
+    <inertial>
+      <origin xyz="0.0 0.0 0.0082" rpy="0 0 0"/>
+      <mass value="0.0119"/>
+      <inertia ixx="1.044185e-06" ixy="0" ixz="0" iyy="6.633853e-07" iyz="0" izz="1.174133e-06"/>
+    </inertial>
     <collision>
       <origin xyz="0 0 0.00820" rpy="0 0 0"/>
       <geometry><box size="0.02 0.028 0.0164"/></geometry>
@@ -86,6 +117,11 @@
     <dynamics damping="3" friction="10"/>
   </joint>
   <link name="link_5.0">
+    <inertial>
+      <origin xyz="0.0 0.0 0.027" rpy="0 0 0"/>
+      <mass value="0.065"/>
+      <inertia ixx="2.004167e-05" ixy="0" ixz="0" iyy="1.796167e-05" iyz="0" izz="6.413333e-06"/>
+    </inertial>
     <collision>
       <origin xyz="0 0 0.02700" rpy="0 0 0"/>
       <geometry><box size="0.02 0.028 0.054"/></geometry>
@@ -100,6 +136,11 @@
     <dynamics damping="3" friction="5"/>
   </joint>
   <link name="link_6.0">
+    <inertial>
+      <origin xyz="0.0 0.0 0.0192" rpy="0 0 0"/>
+      <mass value="0.0355"/>
+      <inertia ixx="6.681573e-06" ixy="0" ixz="0" iyy="5.545573e-06" iyz="0" izz="3.502667e-06"/>
+    </inertial>
     <collision>
       <origin xyz="0 0 0.01920" rpy="0 0 0"/>
       <geometry><box size="0.02 0.028 0.0384"/></geometry>
@@ -114,6 +155,11 @@
     <dynamics damping="8" friction="10"/>
   </joint>
   <link name="link_7.0">
+    <inertial>
+      <origin xyz="0.0 0.0 0.01335" rpy="0 0 0"/>
+      <mass value="0.0096"/>
+      <inertia ixx="1.197512e-06" ixy="0" ixz="0" iyy="8.903120e-07" iyz="0" izz="9.472000e-07"/>
+    </inertial>
     <collision>
       <origin xyz="0 0 0.01335" rpy="0 0 0"/>
       <geometry><box size="0.02 0.028 0.0267"/></geometry>
@@ -128,6 +174,11 @@
     <dynamics damping="10" friction="12"/>
   </joint>
   <link name="link_8.0">
+    <inertial>
+      <origin xyz="0.0 0.0 0.0082" rpy="0 0 0"/>
+      <mass value="0.0119"/>
+      <inertia ixx="1.044185e-06" ixy="0" ixz="0" iyy="6.633853e-07" iyz="0" izz="1.174133e-06"/>
+    </inertial>
     <collision>
       <origin xyz="0 0 0.00820" rpy="0 0 0"/>
       <geometry><box size="0.02 0.028 0.0164"/></geometry>
@@ -142,6 +193,11 @@
     <dynamics damping="3" friction="10"/>
   </joint>
   <link name="link_9.0">
+    <inertial>
+      <origin xyz="0.0 0.0 0.027" rpy="0 0 0"/>
+      <mass value="0.065"/>
+      <inertia ixx="2.004167e-05" ixy="0" ixz="0" iyy="1.796167e-05" iyz="0" izz="6.413333e-06"/>
+    </inertial>
     <collision>
       <origin xyz="0 0 0.02700" rpy="0 0 0"/>
       <geometry><box size="0.02 0.028 0.054"/></geometry>
@@ -156,6 +212,11 @@
     <dynamics damping="3" friction="5"/>
   </joint>
   <link name="link_10.0">
+    <inertial>
+      <origin xyz="0.0 0.0 0.0192" rpy="0 0 0"/>
+      <mass value="0.0355"/>
+      <inertia ixx="6.681573e-06" ixy="0" ixz="0" iyy="5.545573e-06" iyz="0" izz="3.502667e-06"/>
+    </inertial>
     <collision>
       <origin xyz="0 0 0.01920" rpy="0 0 0"/>
       <geometry><box size="0.02 0.028 0.0384"/></geometry>
@@ -170,6 +231,11 @@
     <dynamics damping="8" friction="10"/>
   </joint>
   <link name="link_11.0">
+    <inertial>
+      <origin xyz="0.0 0.0 0.01335" rpy="0 0 0"/>
+      <mass value="0.0096"/>
+      <inertia ixx="1.197512e-06" ixy="0" ixz="0" iyy="8.903120e-07" iyz="0" izz="9.472000e-07"/>
+    </inertial>
     <collision>
       <origin xyz="0 0 0.01335" rpy="0 0 0"/>
       <geometry><box size="0.02 0.028 0.0267"/></geometry>
@@ -183,7 +249,13 @@
     <limit lower="-0.227" upper="1.618" effort="15" velocity="7"/>
     <dynamics damping="10" friction="12"/>
   </joint>
-  <link name="link_12.0"/>
+  <link name="link_12.0">
+    <inertial>
+      <origin xyz="0.0 0.0 0.0" rpy="0 0 0"/>
+      <mass value="0.0176"/>
+      <inertia ixx="1.173333e-06" ixy="0" ixz="0" iyy="1.173333e-06" iyz="0" izz="1.173333e-06"/>
+    </inertial>
+  </link>
   <joint name="joint_12.0" type="revolute">
     <parent link="palm_link"/>
     <child link="link_12.0"/>
@@ -193,6 +265,11 @@
     <dynamics damping="3" friction="10"/>
   </joint>
   <link name="link_13.0">
+    <inertial>
+      <origin xyz="0.0 0.0 0.00885" rpy="0 0 0"/>
+      <mass value="0.0119"/>
+      <inertia ixx="1.088146e-06" ixy="0" ixz="0" iyy="7.073459e-07" iyz="0" izz="1.174133e-06"/>
+    </inertial>
     <collision>
       <origin xyz="0 0 0.00885" rpy="0 0 0"/>
       <geometry><box size="0.02 0.028 0.0177"/></geometry>
@@ -207,6 +284,11 @@
     <dynamics damping="3" friction="5"/>
   </joint>
   <link name="link_14.0">
+    <inertial>
+      <origin xyz="0.0 0.0 0.0257" rpy="0 0 0"/>
+      <mass value="0.038"/>
+      <inertia ixx="1.084887e-05" ixy="0" ixz="0" iyy="9.632873e-06" iyz="0" izz="3.749333e-06"/>
+    </inertial>
     <collision>
       <origin xyz="0 0 0.02570" rpy="0 0 0"/>
       <geometry><box size="0.02 0.028 0.0514"/></geometry>
@@ -221,6 +303,11 @@
     <dynamics damping="3" friction="10"/>
   </joint>
   <link name="link_15.0">
+    <inertial>
+      <origin xyz="0.0 0.0 0.02115" rpy="0 0 0"/>
+      <mass value="0.0388"/>
+      <inertia ixx="8.320304e-06" ixy="0" ixz="0" iyy="7.078704e-06" iyz="0" izz="3.828267e-06"/>
+    </inertial>
     <collision>
       <origin xyz="0 0 0.02115" rpy="0 0 0"/>
       <geometry><box size="0.02 0.028 0.0423"/></geometry>
@@ -235,6 +322,11 @@
     <dynamics damping="3" friction="12"/>
   </joint>
   <link name="link_3.0_tip">
+    <inertial>
+      <origin xyz="0.0 0.0 0.0" rpy="0 0 0"/>
+      <mass value="0.0168"/>
+      <inertia ixx="9.676800e-07" ixy="0" ixz="0" iyy="9.676800e-07" iyz="0" izz="9.676800e-07"/>
+    </inertial>
     <collision>
       <origin xyz="0 0 0" rpy="0 0 0"/>
       <geometry><sphere radius="0.012"/></geometry>
@@ -246,6 +338,11 @@
     <origin xyz="0 0 0.0267" rpy="0 0 0"/>
   </joint>
   <link name="link_7.0_tip">
+    <inertial>
+      <origin xyz="0.0 0.0 0.0" rpy="0 0 0"/>
+      <mass value="0.0168"/>
+      <inertia ixx="9.676800e-07" ixy="0" ixz="0" iyy="9.676800e-07" iyz="0" izz="9.676800e-07"/>
+    </inertial>
     <collision>
       <origin xyz="0 0 0" rpy="0 0 0"/>
       <geometry><sphere radius="0.012"/></geometry>
@@ -257,6 +354,11 @@
     <origin xyz="0 0 0.0267" rpy="0 0 0"/>
   </joint>
   <link name="link_11.0_tip">
+    <inertial>
+      <origin xyz="0.0 0.0 0.0" rpy="0 0 0"/>
+      <mass value="0.0168"/>
+      <inertia ixx="9.676800e-07" ixy="0" ixz="0" iyy="9.676800e-07" iyz="0" izz="9.676800e-07"/>
+    </inertial>
     <collision>
       <origin xyz="0 0 0" rpy="0 0 0"/>
       <geometry><sphere radius="0.012"/></geometry>
@@ -268,6 +370,11 @@
     <origin xyz="0 0 0.0267" rpy="0 0 0"/>
   </joint>
   <link name="link_15.0_tip">
+    <inertial>
+      <origin xyz="0.0 0.0 0.0" rpy="0 0 0"/>
+      <mass value="0.0168"/>
+      <inertia ixx="9.676800e-07" ixy="0" ixz="0" iyy="9.676800e-07" iyz="0" izz="9.676800e-07"/>
+    </inertial>
     <collision>
       <origin xyz="0 0 0" rpy="0 0 0"/>
       <geometry><sphere radius="0.012"/></geometry>

@@ -48,6 +48,21 @@ LINK_LENGTH = {
     "link_12.0": 0.0, "link_13.0": 0.0177, "link_14.0": 0.0514, "link_15.0": 0.0423,
 }
 
+# Link masses (kg): the SimLab description's values. Centres of mass and inertia
+# tensors are ours: a uniform solid box of the collision shape of each link
+# (CoM mid-phalanx), a solid sphere for the tips, the palm box for the palm. The
+# source puts every CoM on the link's joint axis, which gives no gravity torque
+# about the link's own joint; a mid-phalanx CoM is what a real finger has.
+MASS = {
+    "palm_link": 0.4154,
+    "link_0.0": 0.0119, "link_1.0": 0.065, "link_2.0": 0.0355, "link_3.0": 0.0096,
+    "link_4.0": 0.0119, "link_5.0": 0.065, "link_6.0": 0.0355, "link_7.0": 0.0096,
+    "link_8.0": 0.0119, "link_9.0": 0.065, "link_10.0": 0.0355, "link_11.0": 0.0096,
+    "link_12.0": 0.0176, "link_13.0": 0.0119, "link_14.0": 0.038, "link_15.0": 0.0388,
+    "tip": 0.0168,
+}
+THUMB_BASE_BOX = 0.02  # link_12.0 has no length along +z: a 20 mm cube at its origin
+
 HEADER = """<?xml version="1.0"?>
 <!--
   Allegro Hand V4, right hand: kinematic description for anfis-torch.
@@ -55,8 +70,9 @@ HEADER = """<?xml version="1.0"?>
   allegro_hand_ros_v4 description (commit b19b18e); see README.md for the
   provenance of every number, the frames and what differs from the source.
   Joint origins, axes, limits and dynamics: SimLab values, Copyright (c) 2016,
-  SimLab, BSD-3-Clause. Collision shapes: our own coarse approximation.
-  No visuals, no inertials (kinematic use only).
+  SimLab, BSD-3-Clause. Link masses: SimLab values. Collision shapes, centres
+  of mass and inertia tensors: ours (uniform solids of the collision shapes).
+  No visuals.
 -->
 """
 
@@ -65,13 +81,33 @@ def _f(values) -> str:
     return " ".join(repr(float(v)) for v in values)
 
 
+def _inertial(mass: float, com: tuple, diag: tuple) -> str:
+    ixx, iyy, izz = diag
+    return (
+        "    <inertial>\n"
+        f'      <origin xyz="{_f(com)}" rpy="0 0 0"/>\n'
+        f'      <mass value="{mass}"/>\n'
+        f'      <inertia ixx="{ixx:.6e}" ixy="0" ixz="0" iyy="{iyy:.6e}" iyz="0" izz="{izz:.6e}"/>\n'
+        "    </inertial>\n"
+    )
+
+
+def _box_inertia(mass: float, size: tuple) -> tuple:
+    """Principal inertia of a uniform solid box ``size = (x, y, z)`` about its centre."""
+    x, y, z = size
+    return (mass * (y * y + z * z) / 12, mass * (x * x + z * z) / 12, mass * (x * x + y * y) / 12)
+
+
 def _box_link(name: str, length: float) -> str:
+    mass = MASS[name]
     if length <= 0.0:
-        return f'  <link name="{name}"/>\n'
+        c = THUMB_BASE_BOX
+        return f'  <link name="{name}">\n' + _inertial(mass, (0, 0, 0), _box_inertia(mass, (c, c, c))) + "  </link>\n"
     sx, sy = SECTION
     return (
         f'  <link name="{name}">\n'
-        f"    <collision>\n"
+        + _inertial(mass, (0.0, 0.0, round(length / 2, 5)), _box_inertia(mass, (sx, sy, length)))
+        + f"    <collision>\n"
         f'      <origin xyz="0 0 {length / 2:.5f}" rpy="0 0 0"/>\n'
         f'      <geometry><box size="{sx} {sy} {length}"/></geometry>\n'
         f"    </collision>\n"
@@ -84,7 +120,8 @@ def build() -> str:
     (px, py, pz), (cx, cy, cz) = PALM_BOX
     out.append(
         '  <link name="palm_link">\n'
-        "    <collision>\n"
+        + _inertial(MASS["palm_link"], (cx, cy, cz), _box_inertia(MASS["palm_link"], (px, py, pz)))
+        + "    <collision>\n"
         f'      <origin xyz="{cx} {cy} {cz}" rpy="0 0 0"/>\n'
         f'      <geometry><box size="{px} {py} {pz}"/></geometry>\n'
         "    </collision>\n"
@@ -104,9 +141,11 @@ def build() -> str:
         )
     for link, offset in TIPS:
         tip = f"{link}_tip"
+        i_tip = 0.4 * MASS["tip"] * TIP_RADIUS ** 2  # solid sphere
         out.append(
             f'  <link name="{tip}">\n'
-            "    <collision>\n"
+            + _inertial(MASS["tip"], (0, 0, 0), (i_tip, i_tip, i_tip))
+            + "    <collision>\n"
             '      <origin xyz="0 0 0" rpy="0 0 0"/>\n'
             f'      <geometry><sphere radius="{TIP_RADIUS}"/></geometry>\n'
             "    </collision>\n"
