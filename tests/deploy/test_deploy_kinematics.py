@@ -164,3 +164,15 @@ def test_bad_urdf_is_named():
         from deploy.kinematics import load_hand_model
 
         load_hand_model("/nonexistent/hand.urdf")
+
+
+def test_project_urdf_carries_inertials_for_gravity(model: HandModel):
+    """The project URDF has link inertials: gravity torques are real and the gradient of the potential."""
+    q = np.radians([0, 40, 30, 30, 0, 40, 30, 30, 0, 40, 30, 30, 60, 25, 15, 45])
+    g = np.array([0.0, 0.0, -9.81])
+    G = model.gravity_torques(q, g)
+    assert np.abs(G).max() > 0.01  # N m: the fingers weigh something
+    eps = 1e-6
+    num = np.array([(model.potential_energy(q + eps * e, g) - model.potential_energy(q - eps * e, g)) / (2 * eps)
+                    for e in np.eye(16)])
+    np.testing.assert_allclose(G, num, atol=1e-9)

@@ -25,8 +25,10 @@ from deploy_testing import assert_safe_stop_last, private_channel, quick_config,
 def test_short_rotation_tracks_and_completes(model: HandModel, standin: LoadedPlanner, tmp_path):
     # the planner waits for the fingers to be within 0.001 rad (no advance after N cycles), so the
     # grasp reaches the peak even on a loaded machine; low friction keeps the PD deadband below that
-    cfg = quick_config(angle_deg=2.0, reach_tol=0.001, max_cycles_per_step=300)
-    run = run_against_sim(model, standin, cfg, SimParams(friction=0.002))
+    # no gravity: the bound below is on tracking; a scheduler stall on a loaded machine lets the
+    # fingers sag under gravity for as long as it lasts (gravity compensation: test_gravity_*)
+    cfg = quick_config(angle_deg=2.0, reach_tol=0.001, max_cycles_per_step=300, gravity=(0.0, 0.0, 0.0))
+    run = run_against_sim(model, standin, cfg, SimParams(friction=0.002, gravity=(0.0, 0.0, 0.0)))
     res = run.result
     assert res.stop_reason == "completed", res.message
     assert res.planner_steps == cfg.total_steps == 8
@@ -273,3 +275,15 @@ def test_start_up_and_shut_down_match_the_recorded_transcript(model: HandModel, 
     stop = [_key(m) for m in traffic[stop_at:] if not m.is_rx]
     assert _distinct(start) == [_key(m) for m in can.ASCReader(str(GOLDEN / "startup.asc"))]
     assert stop == [_key(m) for m in can.ASCReader(str(GOLDEN / "shutdown.asc"))]
+
+
+def test_gravity_compensation_holds_the_fingers_against_gravity(model: HandModel, standin: LoadedPlanner):
+    """Sim and loop both with gravity from the project URDF's inertials: compensation removes
+    the steady sag that the PD alone leaves."""
+    final = {}
+    for comp in (True, False):
+        cfg = quick_config(angle_deg=1.0, max_cycles_per_step=40, gravity_compensation=comp)
+        res = run_against_sim(model, standin, cfg, SimParams(friction=0.002)).result
+        assert res.stop_reason == "completed", res.message
+        final[comp] = res.final_tracking_error
+    assert final[True] < 0.5 * final[False], final
