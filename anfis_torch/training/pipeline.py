@@ -108,7 +108,8 @@ def run(cfg: DictConfig) -> dict:
 
     report = {
         "split": {"test_object": str(dm.test.object_names[int(dm.test.object[0])]) if len(dm.test) else str(dm.test_object),
-                  "n_train": int(len(dm.train) + (len(dm.val) if dm.val is not None else 0)),
+                  # samples of the training objects (validation sequences included, when held out)
+                  "n_train": int(len(dm.train) + (len(dm.val) if dm.val_source == "sequences" else 0)),
                   "n_test": int(len(dm.test)),
                   "n_fit": int(len(dm.train)), "validation": dm.val_source},
         **one_step,
