@@ -26,7 +26,11 @@ def write_report_md(report: dict, path: Path) -> None:
         "",
         f"Held-out object: **{sp['test_object']}** ({sp['n_test']} samples); training objects: "
         f"{sp['n_train']} samples ({sp['n_fit']} fitted; validation data: {sp['validation']}). "
-        f"Training time {report['train_seconds']:.1f} s. Model: {report['model']}.",
+        f"Training time {report['train_seconds']:.1f} s.",
+        "",
+        "Model: {n_mfs} {mf} MFs per input, {rules} rules, order {order}, premises by {optimizer}, {epochs} "
+        "epochs; PP inputs in the {pp_frame} frame{res}.".format(
+            **report["model"], res=", displacement targets" if report["model"]["pp_residual"] else ""),
         "",
         "## One-step errors on the held-out object (paper Table 3 form)",
         "",
