@@ -153,10 +153,7 @@ class Transport:
         Returns None also right after an unknown frame (counted), so callers
         can re-check their deadlines.
         """
-        try:
-            msg = self.bus.recv(timeout)
-        except (can.CanError, OSError) as err:
-            raise BusFault(f"expected to receive on {self.name}, got {err}") from err
+        msg = self._recv(timeout)
         if msg is None:
             return None
         return self._accept(msg)
@@ -182,14 +179,18 @@ class Transport:
             return None
         return frame
 
+    def _recv(self, timeout: float | None) -> can.Message | None:
+        """One message within ``timeout`` s (``None`` when none came); bus errors become BusFault."""
+        try:
+            return self.bus.recv(timeout)
+        except (can.CanError, OSError) as err:
+            raise BusFault(f"expected to receive on {self.name}, got {err}") from err
+
     def read_available(self, limit: int = 256) -> list[protocol.Frame]:
         """Every understood frame already queued (no waiting), at most ``limit`` reads."""
         out: list[protocol.Frame] = []
         for _ in range(limit):
-            try:
-                msg = self.bus.recv(0.0)
-            except (can.CanError, OSError) as err:
-                raise BusFault(f"expected to receive on {self.name}, got {err}") from err
+            msg = self._recv(0.0)
             if msg is None:
                 break
             frame = self._accept(msg)
@@ -201,11 +202,7 @@ class Transport:
         """Discard what is queued (driver start-up: read until empty).  Returns the count."""
         n = 0
         while n < max_frames:
-            try:
-                msg = self.bus.recv(0.0)
-            except (can.CanError, OSError) as err:
-                raise BusFault(f"expected to receive on {self.name}, got {err}") from err
-            if msg is None:
+            if self._recv(0.0) is None:
                 break
             n += 1
         return n

@@ -87,3 +87,25 @@ def assert_safe_stop_last(run: SimRun) -> None:
     assert not run.sim.servo_on, "expected the simulated hand to end with servo off"
     assert np.all(run.sim.duty == 0), f"expected zero duty on the hand at the end, got {run.sim.duty}"
     assert run.transport.closed, "expected the loop to close its bus"
+
+
+class FailingSendBus(can.BusABC):
+    """A virtual bus whose sends number ``fail_at`` (1-based) raise ``error``; all else is delivered."""
+
+    def __init__(self, channel: str, fail_at, error: str = "transmit error"):
+        super().__init__(channel=channel)
+        self.inner = can.Bus(interface="virtual", channel=channel)
+        self.n, self.fail_at, self.error = 0, set(fail_at), error
+
+    def send(self, msg, timeout=None):
+        self.n += 1
+        if self.n in self.fail_at:
+            raise can.CanOperationError(self.error)
+        self.inner.send(msg)
+
+    def _recv_internal(self, timeout):
+        return self.inner.recv(timeout), False
+
+    def shutdown(self):
+        self.inner.shutdown()
+        super().shutdown()

@@ -19,7 +19,7 @@ from deploy.planner import LoadedPlanner, load_planner
 from deploy.safety import STOP_REASONS
 from deploy.sim_hand import SimParams
 from deploy.transport import Transport
-from deploy_testing import assert_safe_stop_last, private_channel, quick_config, run_against_sim
+from deploy_testing import FailingSendBus, assert_safe_stop_last, private_channel, quick_config, run_against_sim
 
 
 def test_short_rotation_tracks_and_completes(model: HandModel, standin: LoadedPlanner, tmp_path):
@@ -196,31 +196,9 @@ def test_ctrl_c_in_the_loop(model: HandModel, standin: LoadedPlanner):
     assert_safe_stop_last(run)
 
 
-class _FailOnce(can.BusABC):
-    """A virtual bus whose n-th send fails once (a transmit error in the middle of the run)."""
-
-    def __init__(self, channel: str, fail_at: int):
-        super().__init__(channel=channel)
-        self.inner = can.Bus(interface="virtual", channel=channel)
-        self.n, self.fail_at = 0, fail_at
-
-    def send(self, msg, timeout=None):
-        self.n += 1
-        if self.n == self.fail_at:
-            raise can.CanOperationError("transmit error counter overflow")
-        self.inner.send(msg)
-
-    def _recv_internal(self, timeout):
-        return self.inner.recv(timeout), False
-
-    def shutdown(self):
-        self.inner.shutdown()
-        super().shutdown()
-
-
 def test_bus_error_stops(model: HandModel, standin: LoadedPlanner):
     ch = private_channel("be")
-    run = run_against_sim(model, standin, quick_config(angle_deg=5.0), host_bus=_FailOnce(ch, fail_at=200), channel=ch)
+    run = run_against_sim(model, standin, quick_config(angle_deg=5.0), host_bus=FailingSendBus(ch, fail_at=[200], error="transmit error counter overflow"), channel=ch)
     assert run.result.stop_reason == "bus_error" and "transmit error counter overflow" in run.result.message
     assert_safe_stop_last(run)
 

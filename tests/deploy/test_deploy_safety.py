@@ -25,7 +25,7 @@ from deploy.safety import (
     safe_stop,
 )
 from deploy.transport import Transport
-from deploy_testing import private_channel
+from deploy_testing import FailingSendBus, private_channel
 
 LO = np.full(16, -0.5)
 HI = np.full(16, 1.0)
@@ -117,32 +117,10 @@ def test_tracking_monitor_growing_and_hard_bound():
     assert m2.max_seen == pytest.approx(0.21)
 
 
-class _FlakyBus(can.BusABC):
-    """Delivers to a virtual channel but fails the n-th send."""
-
-    def __init__(self, channel, fail_at):
-        super().__init__(channel=channel)
-        self.inner = can.Bus(interface="virtual", channel=channel)
-        self.n, self.fail_at = 0, set(fail_at)
-
-    def send(self, msg, timeout=None):
-        self.n += 1
-        if self.n in self.fail_at:
-            raise can.CanOperationError("arbitration lost")
-        self.inner.send(msg)
-
-    def _recv_internal(self, timeout):
-        return self.inner.recv(timeout), False
-
-    def shutdown(self):
-        self.inner.shutdown()
-        super().shutdown()
-
-
 def _safe_stop_with_failures(fail_at):
     ch = private_channel("ss")
     monitor = can.Bus(interface="virtual", channel=ch)
-    t = Transport(_FlakyBus(ch, fail_at=fail_at))
+    t = Transport(FailingSendBus(ch, fail_at=fail_at, error="arbitration lost"))
     try:
         errors = safe_stop(t)
         got = []
