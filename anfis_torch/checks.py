@@ -11,7 +11,17 @@ from torch import Tensor
 if TYPE_CHECKING:  # pragma: no cover
     from .model import ANFIS
 
-__all__ = ["as_tensor", "check_inputs", "check_targets", "check_finite"]
+__all__ = ["as_tensor", "check_inputs", "check_targets", "check_finite", "parse_dtype"]
+
+_DTYPES = {"float64": torch.float64, "float32": torch.float32}
+
+
+def parse_dtype(name: str) -> torch.dtype:
+    """``"float64"`` or ``"float32"`` (as configs spell them) -> the torch dtype."""
+    try:
+        return _DTYPES[name]
+    except KeyError:
+        raise ValueError(f"expected dtype one of {sorted(_DTYPES)}, got {name!r}") from None
 
 
 def as_tensor(value, name: str, dtype: torch.dtype, device: torch.device | str | None) -> Tensor:

@@ -110,6 +110,7 @@ class HybridLearner:
                                      device=model.input_lower.device)
         self.best_epoch = torch.zeros(s, dtype=torch.long, device=model.input_lower.device)
         self.best_state: Optional[List[Tensor]] = None
+        self.selected_on = "train"  # what judged the best epoch: "train" or "val"
 
     # -- step 1: least squares -------------------------------------------------
     def new_gram(self) -> GramAccumulator:
@@ -193,14 +194,16 @@ class HybridLearner:
             [self.model.consequent.theta.detach().clone()]
 
     @torch.no_grad()
-    def record(self, train_rmse: Tensor, val_rmse: Optional[Tensor]) -> None:
-        """Log the epoch's errors ``(S,)`` and keep each system's best parameters."""
+    def record(self, train_rmse: Tensor, val_rmse: Optional[Tensor], select_on_val: bool = True) -> None:
+        """Log the epoch's errors ``(S,)`` and keep each system's best parameters, judged
+        on the validation error when there is one and ``select_on_val``, else on training."""
         epoch = len(self.train_rmse)
+        self.selected_on = "val" if val_rmse is not None and select_on_val else "train"
         self.train_rmse.append(train_rmse.detach().to(torch.float64).cpu())
         if val_rmse is not None:
             self.val_rmse.append(val_rmse.detach().to(torch.float64).cpu())
         self.step_sizes.append(self.optimizer.step_size.detach().to(torch.float64).cpu().clone())
-        score = (val_rmse if val_rmse is not None else train_rmse).to(self.best_error)
+        score = (val_rmse if self.selected_on == "val" else train_rmse).to(self.best_error)
         better = score < self.best_error  # (S,) strict: ties keep the earlier epoch
         if self.best_state is None:
             better = torch.ones_like(better)
@@ -233,13 +236,13 @@ class HybridLearner:
             self.solve_consequents(batches)
             self.best_epoch = torch.full_like(self.best_epoch, max(len(self.train_rmse) - 1, 0))
 
-    def history(self, seconds: float, has_val: bool) -> History:
+    def history(self, seconds: float) -> History:
         if not self.train_rmse:
             raise RuntimeError("no epoch was run: expected at least one epoch before history()")
-        restored = "last" if self.restore == "last" else ("val" if has_val else "train")
+        restored = "last" if self.restore == "last" else self.selected_on
         return History(
             train_rmse=torch.stack(self.train_rmse),
-            val_rmse=torch.stack(self.val_rmse) if has_val and self.val_rmse else None,
+            val_rmse=torch.stack(self.val_rmse) if self.val_rmse else None,
             step_size=torch.stack(self.step_sizes),
             best_epoch=self.best_epoch.cpu().clone(),
             restored=restored,
@@ -366,4 +369,4 @@ def fit_hybrid(
     learner.finish(batches())
     if bar is not None:
         bar.close()
-    return learner.history(time.perf_counter() - start, has_val)
+    return learner.history(time.perf_counter() - start)

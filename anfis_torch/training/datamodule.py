@@ -28,6 +28,7 @@ import torch
 from torch import Tensor
 from torch.utils.data import DataLoader, Dataset as TorchDataset
 
+from ..checks import parse_dtype
 from ..data.clean import clean_outliers
 from ..data.dataset import Dataset, load_dataset, split_leave_one_object_out
 from ..data.generate import GeneratorSettings, generate_dataset
@@ -149,7 +150,7 @@ class RotationDataModule(L.LightningDataModule):
         self.pp_residual = pp_residual
         self.pp_frame = pp_frame
         self.chunk = chunk
-        self.dtype = {"float64": torch.float64, "float32": torch.float32}[dtype]
+        self.dtype = parse_dtype(dtype)
         self.dataset: Optional[Dataset] = None
         self.dataset_path: Optional[Path] = None
 

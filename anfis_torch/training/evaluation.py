@@ -22,7 +22,7 @@ from torch import Tensor
 
 from ..planner import AXES, ANFISPlanner
 from ..robot import AllegroHand
-from ..robot.planner import AnalyticalPlanner
+from ..robot.planner import AnalyticalPlanner, grasp_area
 
 __all__ = ["one_step_errors", "closed_loop", "rotation_about_axis", "Trajectory", "PP_NAMES", "IK_NAMES"]
 
@@ -123,11 +123,8 @@ def _rollout_anfis(planner: ANFISPlanner, hand: AllegroHand, p0: Tensor, q0: Ten
 def _rollout_analytical(analytical: AnalyticalPlanner, p0: Tensor, q0: Tensor, axis: int,
                         senses: List[int]) -> Trajectory:
     p, q = p0.double(), q0.double()
-    area0 = None
     alive = torch.ones(p.shape[0], dtype=torch.bool)
     ps, qs, al = [p], [q], [alive]
-    from ..robot.planner import grasp_area
-
     area0 = grasp_area(p)
     for s in senses:
         res = analytical.step(p, q, axis, s, area0=area0)

@@ -20,6 +20,7 @@ import lightning as L
 import torch
 from torch import Tensor, nn
 
+from ..checks import parse_dtype
 from ..hybrid import History, HybridLearner
 from ..lse import make_solver
 from ..model import ANFIS
@@ -66,11 +67,10 @@ class HybridANFISModule(L.LightningModule):
         self._n_train: Dict[str, int] = {}
         self._n_val: Dict[str, int] = {}
         self.histories: Dict[str, History] = {}
-        self.val_rmse: Dict[str, List[Tensor]] = {}
 
     @property
     def torch_dtype(self) -> torch.dtype:
-        return {"float64": torch.float64, "float32": torch.float32}[self.hparams.dtype]
+        return parse_dtype(self.hparams.dtype)
 
     def build(self, layout: Dict[str, tuple]) -> None:
         """Create the banks: ``layout[name] = (S, D, system_names)``."""
@@ -139,13 +139,11 @@ class HybridANFISModule(L.LightningModule):
             val = None
             if self._n_val.get(name):
                 val = (self._val_sse[name] / self._n_val[name]).sqrt()
-            learner.record(train, val if self.hparams.select_on == "val" else None)
+            learner.record(train, val, select_on_val=self.hparams.select_on == "val")
             for s, sys_name in enumerate(self.system_names[name]):
                 logs[f"train/rmse/{name}/{sys_name}"] = float(train[s])
                 if val is not None:
                     logs[f"val/rmse/{name}/{sys_name}"] = float(val[s])
-            if val is not None:
-                self.val_rmse.setdefault(name, []).append(val.detach().cpu())
             logs[f"train/rmse_mean/{name}"] = float(train.mean())
             if val is not None:
                 logs[f"val/rmse_mean/{name}"] = float(val.mean())
@@ -157,8 +155,7 @@ class HybridANFISModule(L.LightningModule):
         dm = self._dm()
         for name, learner in self.learners.items():
             learner.finish(dm.chunks(name, "train", self.device))
-            has_val = bool(learner.val_rmse)
-            self.histories[name] = learner.history(0.0, has_val)
+            self.histories[name] = learner.history(0.0)
 
     # -- checkpoints carry the bank layout so a checkpoint rebuilds alone ----
     def on_save_checkpoint(self, checkpoint: dict) -> None:

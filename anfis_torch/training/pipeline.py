@@ -76,14 +76,13 @@ def run(cfg: DictConfig) -> dict:
     train_seconds = time.perf_counter() - t0
 
     planner = build_planner(module, dm)
-    scripted = export_planner(planner, run_dir / "planner.pt")
+    export_planner(planner, run_dir / "planner.pt")
     save_banks(module.banks, {k: {"systems": v, "inputs": ["x", "y", "z"]}
                               for k, v in module.system_names.items()}, run_dir / "banks.pt")
 
     test = dm.test
-    as_t = lambda a: torch.as_tensor(a)  # noqa: E731
-    one_step = one_step_errors(planner, as_t(test.p_k), as_t(test.p_next), as_t(test.q_k),
-                               as_t(test.axis), as_t(test.sense))
+    one_step = one_step_errors(planner, *(torch.as_tensor(a) for a in
+                                          (test.p_k, test.p_next, test.q_k, test.axis, test.sense)))
     hand = AllegroHand(dtype=torch.float64)
     analytical = AnalyticalPlanner(hand)
     pcfg = cfg.planner
@@ -126,5 +125,4 @@ def run(cfg: DictConfig) -> dict:
     write_json(run_dir / "report.json", report)
     write_report_md(report, run_dir / "report.md")
     log.info("run written to %s", run_dir)
-    del scripted
     return report
