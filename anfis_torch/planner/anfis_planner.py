@@ -39,6 +39,15 @@ def pp_key(axis: int, sense: int) -> int:
     return 2 * axis + (1 if sense > 0 else 0)
 
 
+def frame_origin(fingertips: Tensor, code: int) -> Tensor:
+    """Origin of PP input frame ``PP_FRAMES[code]``: ``(B, F, 3) -> (B, 1, 3)`` (scriptable)."""
+    if code == 1:
+        return fingertips.mean(1, keepdim=True)
+    if code == 2:
+        return fingertips[:, 1:2]
+    return torch.zeros_like(fingertips[:, :1])
+
+
 def pp_origin(fingertips: Tensor, frame: str) -> Tensor:
     """Origin of the PP input frame: ``(B, F, 3) -> (B, 1, 3)``.
 
@@ -46,13 +55,9 @@ def pp_origin(fingertips: Tensor, frame: str) -> Tensor:
     pivot of the analytical planner's rotation by default); ``thumb``: the thumb
     tip (the paper's reference origin).
     """
-    if frame == "palm":
-        return torch.zeros_like(fingertips[:, :1])
-    if frame == "centroid":
-        return fingertips.mean(1, keepdim=True)
-    if frame == "thumb":
-        return fingertips[:, 1:2]
-    raise ValueError(f"expected pp_frame in {PP_FRAMES}, got {frame!r}")
+    if frame not in PP_FRAMES:
+        raise ValueError(f"expected pp_frame in {PP_FRAMES}, got {frame!r}")
+    return frame_origin(fingertips, PP_FRAMES.index(frame))
 
 
 def _stack_banks(banks: List[ANFIS]) -> ANFIS:
@@ -134,10 +139,8 @@ class ANFISPlanner(nn.Module):
         key = 2 * axis + (1 if sense > 0 else 0)
         b = fingertips.size(0)
         rel = fingertips
-        if self.pp_frame_code == 1:
-            rel = fingertips - fingertips.mean(1, keepdim=True)
-        elif self.pp_frame_code == 2:
-            rel = fingertips - fingertips[:, 1:2]
+        if self.pp_frame_code != 0:
+            rel = fingertips - frame_origin(fingertips, self.pp_frame_code)  # (B, F, 3)
         pp_out = self.pp(rel.index_select(1, self.pp_finger))  # (B, 6 * 9)
         nxt = pp_out.narrow(1, key * self.n_pp, self.n_pp).reshape(b, 3, 3)  # (B, F, 3)
         if self.pp_residual:
