@@ -14,18 +14,17 @@
 from __future__ import annotations
 
 import io
-import json
-import os
-import tempfile
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
+
+from anfis_torch.io import write_bytes, write_json, write_text
 
 from deploy.loop import LoopConfig, RunResult
 from deploy.transport import write_asc
 
-__all__ = ["SUMMARY_KEYS", "summary_dict", "write_run_dir", "atomic_write"]
+__all__ = ["SUMMARY_KEYS", "summary_dict", "write_run_dir"]
 
 SUMMARY_KEYS: tuple[str, ...] = (
     "stop_reason",
@@ -38,23 +37,6 @@ SUMMARY_KEYS: tuple[str, ...] = (
 )
 
 _FINGER_NAMES = {0: "f1_index", 1: "f3_middle", 2: "ring", 3: "f2_thumb"}
-
-
-def atomic_write(path: Path, write: Callable[[Any], None], binary: bool = False) -> Path:
-    """Write through ``write(fileobj)`` into a temporary file beside ``path``, then rename."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb" if binary else "w") as fh:
-            write(fh)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.chmod(tmp, 0o644)  # mkstemp makes 0600
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
 
 
 def _pct(x: np.ndarray, q: float) -> float:
@@ -160,7 +142,7 @@ def _plot(res: RunResult, finger: int, path: Path) -> Path:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110)
     plt.close(fig)
-    return atomic_write(path, lambda fh: fh.write(buf.getvalue()), binary=True)
+    return write_bytes(path, buf.getvalue())
 
 
 def write_run_dir(
@@ -175,9 +157,9 @@ def write_run_dir(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = {
-        "summary": atomic_write(out / "summary.json", lambda fh: json.dump(summary_dict(res), fh, indent=2)),
-        "info": atomic_write(out / "run_info.json", lambda fh: json.dump(_info_dict(res, cfg, extra or {}), fh, indent=2, default=str)),
-        "joints": atomic_write(out / "joints.csv", lambda fh: fh.write(_joint_csv(res))),
+        "summary": write_json(out / "summary.json", summary_dict(res)),
+        "info": write_json(out / "run_info.json", _info_dict(res, cfg, extra or {}), default=str),
+        "joints": write_text(out / "joints.csv", _joint_csv(res)),
         "plot": _plot(res, plot_finger, out / f"joints_{_FINGER_NAMES[plot_finger]}.png"),
     }
     if traffic is not None:

@@ -14,8 +14,6 @@ counted (:attr:`Transport.unknown_frames`) and logged (rate limited), and
 from __future__ import annotations
 
 import logging
-import os
-import tempfile
 import time
 from collections import deque
 from dataclasses import dataclass, field
@@ -23,6 +21,8 @@ from pathlib import Path
 from typing import Any, Iterable
 
 import can
+
+from anfis_torch.io import atomic_write
 
 from deploy import protocol
 from deploy.safety import BusFault
@@ -253,21 +253,14 @@ class Transport:
 
 def write_asc(messages: list[can.Message], path: str | Path) -> Path:
     """Write frames to ``path`` in Vector ASC format through ``can.ASCWriter``, atomically."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        writer = can.ASCWriter(tmp)
+
+    def write(tmp: Path) -> None:
+        writer = can.ASCWriter(str(tmp))
         try:
             for msg in sorted(messages, key=lambda m: m.timestamp):
                 msg.channel = None  # one bus: the writer's channel 1, not the interface's handle
                 writer.on_message_received(msg)
         finally:
             writer.stop()
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+
+    return atomic_write(path, write)

@@ -12,16 +12,16 @@ Shapes: N samples, S sequences, F fingers, J joints.
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 import zipfile
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
 import numpy as np
 
-from ..robot.hand import FINGERS
-from ..robot.planner import AXES, StopReason
+from ..geometry import AXES
+from ..io import atomic_write, write_json, write_text
+from ..hand import FINGERS
+from ..planning.analytical import StopReason
 
 __all__ = [
     "SCHEMA",
@@ -200,7 +200,7 @@ class Dataset:
         """Markdown table of the rotation reached (deg, max and mean over sequences) per object, axis, sense."""
         step_deg = float(self.metadata.get("settings", {}).get("planner", {}).get("step_deg", 0.5))
         cols = [(a, i) for a in range(3) for i in range(2)]
-        head = "| object | " + " | ".join(f"{AXES[a].upper()}{'+' if SENSES[i] > 0 else '-'} max / mean" for a, i in cols) + " |"
+        head = "| object | " + " | ".join(f"{AXES[a]}{'+' if SENSES[i] > 0 else '-'} max / mean" for a, i in cols) + " |"
         lines = [head, "|---" * (len(cols) + 1) + "|"]
         for oid, name in enumerate(self.object_names):
             cells = []
@@ -226,11 +226,12 @@ class Dataset:
         arrays["__schema__"] = np.array(f"{SCHEMA}@{SCHEMA_VERSION}")
         arrays["__meta__"] = np.array(json.dumps(meta, sort_keys=True))
 
-        def write_npz(f):
-            np.savez_compressed(f, **arrays)
+        def write_npz(tmp: Path) -> None:
+            with open(tmp, "wb") as f:  # a file object: np.savez would append ".npz" to a bare name
+                np.savez_compressed(f, **arrays)
 
-        _atomic_write(path, write_npz)
-        _atomic_write(path.with_suffix(".json"), lambda f: f.write(json.dumps(meta, indent=2, sort_keys=True).encode()))
+        atomic_write(path, write_npz)
+        write_json(path.with_suffix(".json"), meta, sort_keys=True)
         return path
 
     @classmethod
@@ -288,7 +289,7 @@ class Dataset:
             )
             lines.append(head + "," + ",".join(f"{v:.10g}" for v in num[i]))
         text = "\n".join(lines) + "\n"
-        _atomic_write(path, lambda f: f.write(text.encode()))
+        write_text(path, text)
         return path
 
 
@@ -307,16 +308,3 @@ def split_leave_one_object_out(dataset: Dataset, test_object: str | int) -> tupl
     return train, test
 
 
-def _atomic_write(path: Path, write) -> None:
-    """Write through a temporary file in the same folder, then ``os.replace`` it over ``path``."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise

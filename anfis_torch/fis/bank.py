@@ -35,7 +35,8 @@ import torch
 
 from ..model import ANFIS
 from .convert import from_fis, write_fis
-from .format import FisError, PathLike, atomic_write_text, load_fis
+from ..io import write_text
+from .format import FisError, PathLike, load_fis
 
 __all__ = ["INDEX_FILE", "write_bank", "read_bank", "bank_files", "export_banks",
            "load_banks_checkpoint", "find_checkpoint", "BankNames"]
@@ -87,7 +88,7 @@ def write_bank(model: ANFIS, folder: PathLike, names: Optional[Sequence[str]] = 
              "n_inputs": model.n_inputs, "n_mfs": model.n_mfs,
              "mf": model.membership.matlab_name, "order": model.order, "inputs": ins,
              "systems": [{"name": n, "file": p.name} for n, p in zip(names, paths)]}
-    atomic_write_text(out / INDEX_FILE, json.dumps(index, indent=2) + "\n")
+    write_text(out / INDEX_FILE, json.dumps(index, indent=2) + "\n")
     return paths
 
 
@@ -173,7 +174,7 @@ def export_banks(banks: Mapping[str, ANFIS], out_dir: PathLike,
                                    digits=digits)
     top = {"format": _FORMAT + "s", "version": 1,
            "banks": {b: f"{b}/{INDEX_FILE}" for b in written}}
-    atomic_write_text(out / INDEX_FILE, json.dumps(top, indent=2) + "\n")
+    write_text(out / INDEX_FILE, json.dumps(top, indent=2) + "\n")
     return written
 
 

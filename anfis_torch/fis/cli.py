@@ -27,7 +27,8 @@ import numpy as np
 from .bank import export_banks, load_banks_checkpoint
 from .describe import describe_fis, plot_fis_mfs
 from .evaluate import FisRangeWarning, evalfis
-from .format import FisError, FisSystem, atomic_write_text, format_number, load_fis
+from ..io import write_text
+from .format import FisError, FisSystem, format_number, load_fis
 
 __all__ = ["main", "build_parser", "read_inputs_csv"]
 
@@ -121,7 +122,7 @@ def _eval(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     for row in y:
         writer.writerow([format_number(v) for v in row])
     if args.out:
-        atomic_write_text(args.out, buf.getvalue())
+        write_text(args.out, buf.getvalue())
         print(f"{len(y)} rows written to {args.out}", file=out)
     else:
         out.write(buf.getvalue())

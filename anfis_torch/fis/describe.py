@@ -13,12 +13,12 @@ Figures use matplotlib's Agg canvas directly (no pyplot, no global backend).
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 from typing import List, Optional, Sequence, Union
 
 import numpy as np
 
+from ..io import atomic_write
 from ..model import ANFIS
 from .convert import to_fis
 from .evaluate import MF_FUNCTIONS, mf_value
@@ -147,16 +147,8 @@ def plot_fis_mfs(fis: FisSystem, path: Optional[PathLike] = None, before: Option
         " (dashed: before training)" if before is not None else "")
     fig.suptitle(head)
     if path is not None:
-        p = Path(path)
-        p.parent.mkdir(parents=True, exist_ok=True)
-        fmt = p.suffix.lstrip(".") or "png"
-        tmp = p.with_name(f".{p.name}.tmp")
-        try:
-            fig.savefig(tmp, format=fmt)
-            os.replace(tmp, p)
-        finally:
-            if tmp.exists():
-                tmp.unlink()
+        fmt = Path(path).suffix.lstrip(".") or "png"
+        atomic_write(path, lambda tmp: fig.savefig(tmp, format=fmt))
     return fig
 
 

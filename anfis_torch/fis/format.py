@@ -25,11 +25,12 @@ from __future__ import annotations
 import math
 import os
 import re
-import tempfile
 from dataclasses import dataclass, field
 from decimal import ROUND_CEILING, ROUND_FLOOR, Decimal
 from pathlib import Path
 from typing import Dict, List, Mapping, Optional, Sequence, Tuple, Union
+
+from ..io import write_text
 
 __all__ = [
     "FisError",
@@ -46,7 +47,6 @@ __all__ = [
     "save_fis",
     "format_number",
     "format_range",
-    "atomic_write_text",
 ]
 
 PathLike = Union[str, "os.PathLike[str]"]
@@ -533,26 +533,6 @@ def format_fis(fis: FisSystem, digits: int = 17) -> str:
     return "\n".join(out) + "\n"
 
 
-def atomic_write_text(path: PathLike, text: str) -> Path:
-    """Write ``text`` to ``path`` through a temporary file in the same folder and ``os.replace``."""
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, p)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-    return p
-
-
 def save_fis(fis: FisSystem, path: PathLike, digits: int = 17) -> Path:
     """Write ``fis`` to ``path`` atomically; returns the path."""
-    return atomic_write_text(path, format_fis(fis, digits))
+    return write_text(path, format_fis(fis, digits))

@@ -2,36 +2,16 @@
 
 from __future__ import annotations
 
-import json
-import os
-import tempfile
 from pathlib import Path
-from typing import Callable, Dict, Mapping
+from typing import Dict, Mapping
 
 import torch
 
+from ..io import atomic_write
 from ..model import ANFIS
-from ..planner import ANFISPlanner
+from ..planning import ANFISPlanner
 
-__all__ = ["atomic_write", "write_json", "export_planner", "save_banks"]
-
-
-def atomic_write(path: Path, write: Callable[[Path], None]) -> None:
-    """Write through a temporary file in the same folder, then rename over ``path``."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    os.close(fd)
-    try:
-        write(Path(tmp))
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def write_json(path: Path, obj) -> None:
-    atomic_write(path, lambda p: p.write_text(json.dumps(obj, indent=2, sort_keys=False) + "\n"))
+__all__ = ["export_planner", "save_banks"]
 
 
 def export_planner(planner: ANFISPlanner, path: Path) -> torch.jit.ScriptModule:

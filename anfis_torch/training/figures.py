@@ -10,9 +10,9 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from ..model import ANFIS
-from ..planner import ANFISPlanner
+from ..planning import ANFISPlanner
 from .evaluation import IK_NAMES, PP_NAMES
-from .export import atomic_write
+from ..io import atomic_write
 
 __all__ = ["save_figure", "plot_mf_banks", "plot_predicted_vs_expected", "plot_trajectories",
            "plot_joint_trajectories"]

@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from .evaluation import IK_NAMES, PP_NAMES
-from .export import atomic_write
+from ..io import write_text
 
 __all__ = ["PAPER_TABLE3", "write_report_md"]
 
@@ -56,4 +56,4 @@ def write_report_md(report: dict, path: Path) -> None:
               "forward/backward cycles while the planner was running (the analytical planner stops "
               "at its first infeasible step).", "",
               "Figures: `figures/`. Planner: `planner.pt` (TorchScript).", ""]
-    atomic_write(Path(path), lambda p: p.write_text("\n".join(lines)))
+    write_text(path, "\n".join(lines))
