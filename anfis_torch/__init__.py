@@ -2,39 +2,52 @@
 
 The core (this package's top level): :class:`ANFIS` banks of S systems,
 :func:`fit_hybrid` (Jang's hybrid rule), :class:`ANFISRegressor`.  Subpackages:
-``robot`` (hand model, IK, analytical planner), ``data`` (the rotation data set),
-``planner`` (the ANFIS planner), ``training`` (the ``train.py`` pipeline),
-``fis`` (MATLAB ``.fis`` files).
+``hand`` (the one hand model: URDF, FK, Jacobians, IK, gravity), ``geometry``
+(rotations and grasp geometry), ``planning`` (the analytical and the learned
+planner), ``data`` (the rotation data set), ``training`` (the ``train.py``
+pipeline), ``fis`` (MATLAB ``.fis`` files).
 """
 
-from .estimator import ANFISRegressor
-from .hybrid import History, HybridLearner, fit_hybrid
-from .lse import CholeskySolver, EighSolver, GramAccumulator, PooledRidgeSolver
-from .membership import GaussMF, GBellMF, MembershipFunction, TrapMF, TriMF, make_membership
-from .model import ANFIS
-from .premise import AdamPremise, JangStep
-from .rules import GridRules, grid_rule_index
+import importlib
+from typing import Any
 
-__all__ = [
-    "ANFIS",
-    "ANFISRegressor",
-    "fit_hybrid",
-    "History",
-    "HybridLearner",
-    "GramAccumulator",
-    "CholeskySolver",
-    "EighSolver",
-    "PooledRidgeSolver",
-    "AdamPremise",
-    "JangStep",
-    "GBellMF",
-    "GaussMF",
-    "TriMF",
-    "TrapMF",
-    "MembershipFunction",
-    "make_membership",
-    "GridRules",
-    "grid_rule_index",
-]
+#: public name -> module that defines it; imported on first use, so that
+#: ``import anfis_torch.hand`` (the deploy side) does not load the training core
+_EXPORTS = {
+    "ANFIS": "model",
+    "ANFISRegressor": "estimator",
+    "fit_hybrid": "hybrid",
+    "History": "hybrid",
+    "HybridLearner": "hybrid",
+    "GramAccumulator": "lse",
+    "CholeskySolver": "lse",
+    "EighSolver": "lse",
+    "PooledRidgeSolver": "lse",
+    "AdamPremise": "premise",
+    "JangStep": "premise",
+    "GBellMF": "membership",
+    "GaussMF": "membership",
+    "TriMF": "membership",
+    "TrapMF": "membership",
+    "MembershipFunction": "membership",
+    "make_membership": "membership",
+    "GridRules": "rules",
+    "grid_rule_index": "rules",
+}
+
+__all__ = list(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    if name in _EXPORTS:
+        value = getattr(importlib.import_module(f".{_EXPORTS[name]}", __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(list(globals()) + __all__)
+
 
 __version__ = "0.1.0"

@@ -1,4 +1,4 @@
-"""Jang's hybrid learning rule for a batched ANFIS bank (DESIGN §3).
+"""Jang's hybrid learning rule for a batched ANFIS bank (docs/architecture.md, "The core's maths").
 
 One epoch, for all ``S`` systems at once:
 

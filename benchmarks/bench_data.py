@@ -4,10 +4,13 @@
 
 Measures, with ``torch.set_num_threads(1)`` and a warm-up before every timing:
 
-* fingertip FK of the 3 planner fingers at batch 1: our torch path, our numpy
-  path, and pytorch-kinematics (the reference);
+* fingertip FK of the 3 planner fingers and the gravity torques of the hand at
+  batch 1: the hand model's kernel on torch tensors and the same kernel on numpy
+  arrays (what the deploy loop runs every 3 ms cycle), and pytorch-kinematics (the
+  reference for FK);
 * one analytical planner iteration (3 fingers, batch 1: rigid rotation, warm-started
-  DLS IK, feasibility checks) against the paper's 1.0 ms;
+  DLS IK, feasibility checks) against the paper's 1.0 ms, eager and with the kernel
+  compiled by TorchScript;
 * IK convergence on 1000 random reachable targets (cold start);
 * generating the whole data set (4 objects x 15 sequences x 2 runs, batched)
   against the 60 s goal.
@@ -43,38 +46,72 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(1)
 
+    import warnings
+
+    import numpy as np
+    import pytorch_kinematics as pk
+
     from anfis_torch.data import generate_dataset
-    from anfis_torch.robot import AllegroHand, AnalyticalPlanner
+    from anfis_torch.hand import FINGER_JOINTS, FINGERS, TIP_LINKS, URDF_PATH, AllegroHand
+    from anfis_torch.hand.chain import fk, fk_numpy, gravity_torques, gravity_torques_numpy, params_numpy
+    from anfis_torch.planning import AnalyticalPlanner, planner_step
 
     hand = AllegroHand()
     planner = AnalyticalPlanner(hand)
-    q16 = hand.merge(hand.q_rest_f[None])  # (1, 16)
-    q16_np = q16[0].numpy()
-    rows: list[tuple[str, str, str]] = []
+    qf = hand.q_rest_f[None].clone()  # (1, F, J)
+    qf_np = qf.numpy()
+    chain_np = params_numpy(hand.chain)
+    q4 = hand.as_q16(hand.merge(qf)).reshape(1, 4, 4)
+    q4_np = q4.numpy()
+    chain4_np = params_numpy(hand.chain_urdf)
+    g = torch.tensor([0.0, 0.0, -9.81], dtype=torch.float64)
+    g_np = g.numpy()
+    urdf = URDF_PATH.read_bytes()
+    pk_chains = [pk.build_serial_chain_from_urdf(urdf, TIP_LINKS[f]).to(dtype=torch.float64) for f in FINGERS]
+    q16 = hand.merge(qf)
 
-    t_torch = _median_us(lambda: hand.fingertips(q16), args.repeats)
-    t_numpy = _median_us(lambda: hand.fingertips_numpy(q16_np), args.repeats)
-    t_pk = _median_us(lambda: hand.fingertips_pk(q16), max(args.repeats // 10, 50), warmup=20)
+    def fk_pk():
+        return [c.forward_kinematics(q16[:, list(FINGER_JOINTS[f])]).get_matrix() for c, f in zip(pk_chains, FINGERS)]
+
+    rows: list[tuple[str, str, str]] = []
+    with torch.inference_mode():
+        t_torch = _median_us(lambda: fk(qf, hand.chain), args.repeats)
+        t_grav = _median_us(lambda: gravity_torques(q4, hand.chain_urdf, g), args.repeats)
+    t_numpy = _median_us(lambda: fk_numpy(qf_np, chain_np), args.repeats)
+    t_grav_np = _median_us(lambda: gravity_torques_numpy(q4_np, chain4_np, g_np), args.repeats)
+    t_pk = _median_us(fk_pk, max(args.repeats // 10, 50), warmup=20)
+    assert np.allclose(fk_numpy(qf_np, chain_np), fk(qf, hand.chain).numpy(), atol=1e-15)
     rows += [
-        ("fingertip FK, 3 fingers, B=1, torch (`fingertips`)", f"{t_torch:.1f} us", f"{t_pk / t_torch:.1f}x faster than pk"),
-        ("fingertip FK, 3 fingers, B=1, numpy (`fingertips_numpy`)", f"{t_numpy:.1f} us", f"{t_pk / t_numpy:.1f}x faster than pk"),
+        ("fingertip FK, 3 fingers, B=1, the kernel on torch (`chain.fk`)", f"{t_torch:.1f} us", f"{t_pk / t_torch:.1f}x faster than pk"),
+        ("fingertip FK, 3 fingers, B=1, the kernel on numpy (`chain.fk_numpy`)", f"{t_numpy:.1f} us",
+         f"{t_pk / t_numpy:.1f}x faster than pk, {t_torch / t_numpy:.1f}x faster than torch"),
         ("fingertip FK, 3 fingers, B=1, pytorch-kinematics", f"{t_pk:.1f} us", "reference"),
+        ("gravity torques, 16 joints, B=1, torch / numpy (the deploy loop's every cycle)",
+         f"{t_grav:.1f} / {t_grav_np:.1f} us", f"numpy {t_grav / t_grav_np:.1f}x faster"),
     ]
 
     # a real initial grasp of the data set generator
     from anfis_torch.data.objects import DEFAULT_OBJECTS, sample_grasps
 
-    g = sample_grasps(hand, planner, DEFAULT_OBJECTS[0], 1, torch.Generator().manual_seed(0))
-    p0, q0 = g.p, g.q
+    gr = sample_grasps(hand, planner, DEFAULT_OBJECTS[0], 1, torch.Generator().manual_seed(0))
+    p0, q0 = gr.p, gr.q
     res = planner.step(p0, q0, 2, 1)
     assert bool(res.ok[0]), "the benchmark grasp should allow a first step"
     t_step = _median_us(lambda: planner.step(p0, q0, 2, 1), args.repeats)
-    rows.append(("planner iteration, 3 fingers, B=1, torch (`step`: rotate + IK + checks)", f"{t_step / 1000:.3f} ms",
+    rows.append(("planner iteration, 3 fingers, B=1, eager (`step`: rotate + IK + checks)", f"{t_step / 1000:.3f} ms",
                  f"paper 1.0 ms: {1000.0 / t_step:.2f}x"))
-    p_np, q_np = p0[0].numpy(), q0[0].numpy()
-    t_np = _median_us(lambda: planner.step_numpy(p_np, q_np, 2, 1), args.repeats)
-    rows.append(("planner iteration, 3 fingers, B=1, numpy path (`step_numpy`)", f"{t_np / 1000:.3f} ms",
-                 f"paper 1.0 ms: {1000.0 / t_np:.2f}x"))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        scripted = torch.jit.script(planner_step)
+    axis, sense, area0 = torch.tensor([2]), torch.tensor([1]), torch.tensor([0.001], dtype=torch.float64)
+    kw = (hand.chain, planner.tensors, planner.options, planner.ik_options)
+    with torch.inference_mode():
+        ref = planner_step(p0, q0, axis, sense, area0, *kw)
+        got = scripted(p0, q0, axis, sense, area0, *kw)
+        assert all(torch.equal(a, b) for a, b in zip(ref, got))
+        t_script = _median_us(lambda: scripted(p0, q0, axis, sense, area0, *kw), args.repeats)
+    rows.append(("planner iteration, 3 fingers, B=1, the kernel under TorchScript (`torch.jit.script(planner_step)`)",
+                 f"{t_script / 1000:.3f} ms", f"paper 1.0 ms: {1000.0 / t_script:.2f}x"))
     p8, q8 = p0.expand(120, 3, 3).contiguous(), q0.expand(120, 3, 4).contiguous()
     t_step120 = _median_us(lambda: planner.step(p8, q8, 2, 1), max(args.repeats // 10, 50), warmup=20)
     rows.append(("planner iteration, B=120 (all runs of the data set)", f"{t_step120 / 1000:.3f} ms",

@@ -32,7 +32,7 @@ sys.path.insert(0, str(REPO))
 
 from deploy import protocol  # noqa: E402
 from deploy.kinematics import load_hand_model  # noqa: E402
-from deploy.planner import load_planner  # noqa: E402
+from deploy.planner_file import load_planner  # noqa: E402
 from deploy.run import run_deploy  # noqa: E402
 from deploy.standin_planner import save_standin_planner  # noqa: E402
 

@@ -6,9 +6,8 @@ and 1.0 ms for the analytical planner.  This script times, in one run:
 * the ANFIS planner in eager PyTorch,
 * the same planner as the exported TorchScript file (scripted and frozen),
 * one analytical-planner iteration (rigid rotation + warm-started DLS IK of the
-  three fingers + feasibility checks), in its fastest batch-1 form (float64
-  numpy, ``AnalyticalPlanner.step_numpy``) and in torch (``step``); ratios are
-  taken against the faster of the two,
+  three fingers + feasibility checks, ``AnalyticalPlanner.step``); ratios are
+  taken against it,
 
 and draws a bar chart like the paper's Figure 13.
 
@@ -62,15 +61,16 @@ def main() -> None:
     torch.set_num_threads(1)
 
     from anfis_torch.data.dataset import load_dataset
-    from anfis_torch.robot import AllegroHand
-    from anfis_torch.robot.planner import AnalyticalPlanner, grasp_area
+    from anfis_torch.geometry import grasp_area
+    from anfis_torch.hand import AllegroHand
+    from anfis_torch.planning import AnalyticalPlanner
 
     tmp = Path(tempfile.mkdtemp())
     path = args.planner or trained_planner(tmp)
     scripted = torch.jit.load(str(path))
     # an eager copy of the same planner, rebuilt from the run's banks
     from anfis_torch.fis import load_banks_checkpoint
-    from anfis_torch.planner import ANFISPlanner
+    from anfis_torch.planning import ANFISPlanner
     from anfis_torch.training.datamodule import BANK_NAMES
     import json
 
@@ -88,16 +88,13 @@ def main() -> None:
     area0 = grasp_area(p)
     axis, sense = int(ds.axis[0]), int(ds.sense[0])
 
-    p_np, q_np, a0 = p[0].numpy(), q[0].numpy(), float(area0[0])
     with torch.no_grad():
         rows = [
             ("ANFIS eager", timeit(lambda: eager(p, axis, sense), args.iters)),
             ("ANFIS TorchScript", timeit(lambda: scripted(p, axis, sense), args.iters)),
-            ("analytical numpy", timeit(lambda: analytical.step_numpy(p_np, q_np, axis, sense, area0=a0),
-                                        args.iters // 3)),
             ("analytical torch", timeit(lambda: analytical.step(p, q, axis, sense, area0=area0), args.iters // 3)),
         ]
-    ana = min(statistics.median(rows[2][1]), statistics.median(rows[3][1]))
+    ana = statistics.median(rows[2][1])
     print(f"one planner iteration, batch 1, 1 thread, torch {torch.__version__} (paper: ANFIS 4.8 ms, analytical 1.0 ms)")
     print(f"{'planner':<20}{'median us':>10}{'p90 us':>9}{'vs analytical':>15}")
     for name, t in rows:
@@ -113,7 +110,7 @@ def main() -> None:
     ax = fig.subplots()
     names = [r[0] for r in rows] + ["paper ANFIS", "paper analytical"]
     vals = [statistics.median(r[1]) / 1000 for r in rows] + [4.8, 1.0]
-    ax.bar(names, vals, color=["C0", "C0", "C1", "C1", "C7", "C7"])
+    ax.bar(names, vals, color=["C0", "C0", "C1", "C7", "C7"])
     ax.set_ylabel("ms per iteration")
     ax.set_yscale("log")
     ax.tick_params(axis="x", labelsize=7)

@@ -5,7 +5,7 @@ defaults:
   - trainer: default
   - logger: tensorboard
   - callbacks: default
-  - planner: default
+  - evaluation: default
   - hydra: default
   - experiment: null
   - _self_

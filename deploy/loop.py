@@ -44,9 +44,11 @@ from typing import Sequence
 import numpy as np
 import torch
 
+from anfis_torch.geometry import rotation_about_axis
+
 from deploy import protocol
 from deploy.kinematics import PLANNER_FINGERS, RING_FINGER, HandModel
-from deploy.planner import LoadedPlanner
+from deploy.planner_file import LoadedPlanner
 from deploy.realtime import set_realtime
 from deploy.safety import (
     BusFault,
@@ -70,7 +72,6 @@ __all__ = [
     "RunResult",
     "DeployLoop",
     "active_joints",
-    "rotation_about_axis",
 ]
 
 log = logging.getLogger(__name__)
@@ -194,16 +195,6 @@ class RunResult:
     rotation_deg: np.ndarray = field(default_factory=lambda: np.zeros(0))
     safe_stop_errors: list[str] = field(default_factory=list)
     unknown_samples: list = field(default_factory=list)
-
-
-def rotation_about_axis(p0: np.ndarray, p: np.ndarray, axis: int) -> float:
-    """Angle (deg) of the best rigid rotation taking p0 to p (Kabsch), about ``axis``.  p0, p: (F, 3)"""
-    a, b = p0 - p0.mean(0), p - p.mean(0)
-    u, _, vt = np.linalg.svd(a.T @ b)
-    d = np.sign(np.linalg.det(vt.T @ u.T))
-    R = vt.T @ np.diag([1.0, 1.0, d]) @ u.T  # (3, 3), b ≈ a @ R.T
-    i, j = [(1, 2), (2, 0), (0, 1)][axis]
-    return math.degrees(math.atan2(R[j, i] - R[i, j], R[i, i] + R[j, j]))
 
 
 class DeployLoop:
@@ -501,7 +492,7 @@ class DeployLoop:
             res.missed_cycles = res.deadline_misses + res.superseded_sets
             if res.measured.shape[0]:
                 tips = np.stack([model.fingertips(r) for r in res.measured[:: max(1, len(res.measured) // 2000)]])
-                res.rotation_deg = np.array([rotation_about_axis(tips[0], p, cfg.axis) for p in tips])
+                res.rotation_deg = rotation_about_axis(torch.from_numpy(tips[:1]), torch.from_numpy(tips), cfg.axis).numpy()
                 last = res.measured[-1]
                 if math.isnan(res.final_tracking_error):
                     res.final_tracking_error = float(np.abs(goal[act_idx] - last[act_idx]).max())

@@ -20,19 +20,20 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from anfis_torch.geometry import axis_index
+
 from deploy.kinematics import PLANNER_FINGERS, HandModel, load_hand_model
 from deploy.loop import KD_DEFAULT, KP_DEFAULT, DeployLoop, LoopConfig
 from deploy.outputs import summary_dict, write_run_dir
-from deploy.planner import LoadedPlanner, load_planner
+from deploy.planner_file import LoadedPlanner, load_planner
 from deploy.safety import DeployError
 from deploy.sim_hand import DEFAULT_POSE_DEG, SimHand, SimParams
 from deploy.transport import BusConfig, Transport, open_bus
 
-__all__ = ["AXES", "PLOT_FINGERS", "loop_config", "bus_config", "sim_start_pose", "sim_params", "run_deploy", "main"]
+__all__ = ["PLOT_FINGERS", "loop_config", "bus_config", "sim_start_pose", "sim_params", "run_deploy", "main"]
 
 log = logging.getLogger("deploy")
 
-AXES = {"x": 0, "y": 1, "z": 2}
 PLOT_FINGERS = {"f1": 0, "f3": 1, "ring": 2, "f2": 3}
 
 
@@ -43,13 +44,11 @@ def _get(cfg: Mapping[str, Any], key: str, default: Any = None) -> Any:
 
 def loop_config(cfg: Mapping[str, Any]) -> LoopConfig:
     """LoopConfig from the deploy config (``configs/deploy.yaml`` layout)."""
-    axis = str(cfg["axis"]).lower()
-    if axis not in AXES:
-        raise ValueError(f"expected axis one of x, y, z, got {cfg['axis']!r}")
+    axis = axis_index(str(cfg["axis"]))
     c, s = cfg.get("control", {}) or {}, cfg.get("safety", {}) or {}
     ring = _get(c, "ring_pose_deg")
     return LoopConfig(
-        axis=AXES[axis],
+        axis=axis,
         sense=int(cfg.get("sense", 1)),
         angle_deg=float(cfg["angle"]),
         step_deg=float(cfg.get("step", 0.5)),
@@ -119,12 +118,12 @@ def sim_start_pose(cfg: Mapping[str, Any], model: HandModel, planner: LoadedPlan
     if start != "planner_centre":
         raise ValueError(f"expected sim.start 'default' or 'planner_centre', got {start!r}")
     centre = (planner.input_lower + planner.input_upper) / 2.0  # (F, 3)
-    q, err = model.solve_fingertips(np.radians(DEFAULT_POSE_DEG), centre, iters=500)
+    q, err = model.solve_fingertips(np.radians(DEFAULT_POSE_DEG), centre)
     if err > 1e-6:
         raise ValueError(f"expected the planner's input centre to be reachable, got an IK residual of {err * 1e3:.3f} mm")
     # a 4-joint finger reaches a point in many postures: take the planner's own, from one step
     # out and back about the run's axis, so its first step does not swing the fingers to it
-    axis = AXES.get(str(cfg.get("axis", "x")).lower(), 0)
+    axis = axis_index(str(cfg.get("axis", "x")))
     tips, _ = planner(centre, axis, 1)
     _, joints = planner(tips, axis, -1)  # (F, J)
     for k, f in enumerate(PLANNER_FINGERS):

@@ -52,9 +52,11 @@ FAULTS: tuple[str, ...] = ("silent", "garbage", "frozen_joint", "latency")
 
 #: Start pose of the simulated hand (degrees, URDF order): a three-finger
 #: precision grasp, index and middle flexed towards the opposed thumb (tips
-#: 5-6 cm apart), ring at the driver's home pose (5, -5, 50, 45).  From it the
+#: 5-6 cm apart), ring at the driver's home pose (5, -5, 50, 45).  The finger
+#: joints are the project IK's posture for these fingertips (the redundant joint
+#: resolved toward mid-range, as every IK of the project does).  From it the
 #: grasp can turn ±30° about X inside the joint limits (Y: -24.5/+30, Z: -26.5/+22.5).
-DEFAULT_POSE_DEG: tuple[float, ...] = (0.0, 55.0, 35.0, 20.0) * 2 + (5.0, -5.0, 50.0, 45.0) + (65.0, 30.0, 40.0, 40.0)
+DEFAULT_POSE_DEG: tuple[float, ...] = (0.0, 56.16, 30.41, 26.64) * 2 + (5.0, -5.0, 50.0, 45.0) + (63.11, 32.22, 42.65, 37.19)
 
 
 @dataclass

@@ -30,12 +30,19 @@ from typing import Sequence
 import numpy as np
 import torch
 
-from deploy.kinematics import PLANNER_FINGERS, HandModel, load_hand_model
+from anfis_torch.geometry import axis_rotation
+from anfis_torch.io import atomic_write
+
+from anfis_torch.hand import IKSettings
+
+from deploy.kinematics import HandModel, load_hand_model
 from deploy.sim_hand import DEFAULT_POSE_DEG
 
-__all__ = ["StandInPlanner", "build_standin_planner", "save_standin_planner", "rotation_path", "main"]
+__all__ = ["StandInPlanner", "build_standin_planner", "save_standin_planner", "rotation_paths", "main"]
 
 STEP_DEG = 0.5
+#: IK of the path: warm-started 0.5° steps converge in a few iterations (a step that does not, ends the path).
+_PATH_IK = IKSettings(tol=1e-7, step_tol=1e-6, max_iters=40)
 
 
 class StandInPlanner(torch.nn.Module):
@@ -72,46 +79,58 @@ class StandInPlanner(torch.nn.Module):
         return tab[j], self.joints[axis][j].to(fingertips.dtype)  # (B, F, 3), (B, F, J)
 
 
-def _rot(axis: int, angle: float) -> np.ndarray:
-    c, s = math.cos(angle), math.sin(angle)
-    if axis == 0:
-        return np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
-    if axis == 1:
-        return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
-    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+def rotation_paths(
+    model: HandModel, q0: np.ndarray, max_deg: float, step_deg: float = STEP_DEG, tol: float = 1e-7
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Tips and joints along rigid rotations of the grasp of ``q0`` (16,) about X, Y and Z.
 
-
-def rotation_path(
-    model: HandModel, q0: np.ndarray, axis: int, max_deg: float, step_deg: float = STEP_DEG, tol: float = 1e-7
-) -> tuple[np.ndarray, np.ndarray, float, float]:
-    """Tips and joints along a rigid rotation of the grasp of ``q0`` (16,) about ``axis``.
-
-    Returns tips (T, F, 3), joints (T, F, J) for angles from -reach_neg to
-    +reach_pos in ``step_deg`` steps (ascending), and the two reaches in degrees:
-    the path stops where IK leaves ``tol`` or the joint limits.
+    All six paths (3 axes x 2 senses) step together through the project IK (one batch),
+    warm-started step by step; a path stops where the IK misses its target by more than
+    ``tol`` (workspace or joint limits). Returns tips (3, T, F, 3) and joints (3, T, F, J)
+    for the angles -reach_neg .. +reach_pos of each axis in ``step_deg`` steps (ascending;
+    shorter paths padded with their last row), the first and last valid row of each axis
+    (3, 2), and the reaches (3, 2) in degrees (-, +).
     """
-    fingers = list(PLANNER_FINGERS)
-    p0 = model.fingertips(q0)  # (F, 3)
-    c = p0.mean(axis=0)
+    hand = model.hand
+    q0t = torch.as_tensor(q0, dtype=torch.float64)
+    p0 = hand.fingertips(q0t)  # (1, F, 3)
+    start = hand.ik(p0, q0=hand.split(q0t)).q  # the IK's own posture for the grasp: no swing at the first step
+    c = p0.mean(1, keepdim=True)  # (1, 1, 3)
     n = int(round(max_deg / step_deg))
-    sides: dict[int, list[tuple[np.ndarray, np.ndarray]]] = {}
-    for sense in (1, -1):
-        q = q0.copy()
-        rows: list[tuple[np.ndarray, np.ndarray]] = []
-        for k in range(1, n + 1):
-            target = (p0 - c) @ _rot(axis, math.radians(sense * k * step_deg)).T + c  # (F, 3)
-            q_new, err = model.solve_fingertips(q, target)
-            if err > tol:
-                break
-            q = q_new
-            rows.append((target, np.stack([q[4 * f : 4 * f + 4] for f in fingers])))
-        sides[sense] = rows
-    neg = sides[-1][::-1]
-    q0_rows = (p0, np.stack([q0[4 * f : 4 * f + 4] for f in fingers]))
-    rows = neg + [q0_rows] + sides[1]
-    tips = np.stack([r[0] for r in rows])
-    joints = np.stack([r[1] for r in rows])
-    return tips, joints, len(sides[-1]) * step_deg, len(sides[1]) * step_deg
+    axes = torch.arange(3).repeat_interleave(2)  # runs (axis, sense): (0, +), (0, -), (1, +), ...
+    senses = torch.tensor([1.0, -1.0], dtype=torch.float64).repeat(3)
+    q = start.expand(6, -1, -1).clone()  # (6, F, J)
+    alive = torch.ones(6, dtype=torch.bool)
+    rows_p, rows_q, length = [], [], torch.zeros(6, dtype=torch.int64)
+    for k in range(1, n + 1):
+        rot = axis_rotation(axes, senses * math.radians(k * step_deg))  # (6, 3, 3)
+        target = c + (p0 - c) @ rot.transpose(-1, -2)  # (6, F, 3)
+        idx = alive.nonzero()[:, 0]  # the paths still going
+        sol = hand.ik(target[idx], q0=q[idx], settings=_PATH_IK)
+        ok = sol.residual.amax(-1) <= tol
+        q[idx[ok]] = sol.q[ok]
+        alive[idx[~ok]] = False
+        length += alive.to(torch.int64)
+        rows_p.append(target)
+        rows_q.append(q.clone())
+        if not bool(alive.any()):
+            break
+    t = 2 * n + 1
+    tips = np.zeros((3, t, 3, 3))
+    joints = np.zeros((3, t, 3, 4))
+    valid = np.zeros((3, 2), dtype=np.int64)
+    reach = np.zeros((3, 2))
+    for a in range(3):
+        pos, neg = int(length[2 * a]), int(length[2 * a + 1])
+        seq_p = [rows_p[i][2 * a + 1] for i in reversed(range(neg))] + [p0[0]] + [rows_p[i][2 * a] for i in range(pos)]
+        seq_q = [rows_q[i][2 * a + 1] for i in reversed(range(neg))] + [start[0]] + [rows_q[i][2 * a] for i in range(pos)]
+        m = len(seq_p)
+        tips[a, :m] = torch.stack(seq_p).numpy()
+        joints[a, :m] = torch.stack(seq_q).numpy()
+        tips[a, m:], joints[a, m:] = tips[a, m - 1], joints[a, m - 1]  # pad with the last row
+        valid[a] = (0, m - 1)
+        reach[a] = (neg * step_deg, pos * step_deg)
+    return tips, joints, valid, reach
 
 
 def build_standin_planner(
@@ -128,21 +147,10 @@ def build_standin_planner(
     q0a = np.radians(np.asarray(DEFAULT_POSE_DEG, float)) if q0 is None else np.asarray(q0, float)
     if q0a.shape != (16,):
         raise ValueError(f"expected a start pose of shape (16,), got {q0a.shape}")
-    paths = [rotation_path(model, q0a, a, max_deg) for a in range(3)]
-    T = max(p[0].shape[0] for p in paths)
-    tips = np.zeros((3, T, 3, 3))
-    joints = np.zeros((3, T, 3, 4))
-    valid = np.zeros((3, 2), dtype=np.int64)
-    reach = np.zeros((3, 2))
-    for a, (pt, pj, rn, rp) in enumerate(paths):
-        t = pt.shape[0]
-        tips[a, :t], joints[a, :t] = pt, pj
-        tips[a, t:], joints[a, t:] = pt[-1], pj[-1]  # pad with the last row
-        valid[a] = (0, t - 1)
-        reach[a] = (rn, rp)
-    all_tips = np.concatenate([p[0] for p in paths])  # (ΣT, F, 3)
-    lower = all_tips.min(axis=0) - margin  # (F, 3)
-    upper = all_tips.max(axis=0) + margin
+    tips, joints, valid, reach = rotation_paths(model, q0a, max_deg)
+    used = np.concatenate([tips[a, : valid[a, 1] + 1] for a in range(3)])  # (sum T, F, 3)
+    lower = used.min(axis=0) - margin  # (F, 3)
+    upper = used.max(axis=0) + margin
     f64 = torch.float64
     return StandInPlanner(
         torch.tensor(tips, dtype=f64),
@@ -156,13 +164,8 @@ def build_standin_planner(
 
 def save_standin_planner(path: str | Path, **kwargs) -> Path:
     """Script the stand-in and ``torch.jit.save`` it to ``path``."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     scripted = torch.jit.script(build_standin_planner(**kwargs))
-    tmp = path.with_name(path.name + ".tmp")
-    torch.jit.save(scripted, str(tmp))
-    tmp.replace(path)
-    return path
+    return atomic_write(path, lambda tmp: torch.jit.save(scripted, str(tmp)))
 
 
 def main(argv: Sequence[str] | None = None) -> int:

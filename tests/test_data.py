@@ -20,7 +20,8 @@ from anfis_torch.data import (
     split_leave_one_object_out,
     variable_names,
 )
-from anfis_torch.robot import AllegroHand, StopReason
+from anfis_torch.hand import AllegroHand
+from anfis_torch.planning import StopReason
 
 
 @pytest.fixture(scope="module")
@@ -145,7 +146,7 @@ def test_clean_outliers_interpolates_within_the_run():
     values = np.linspace(0.0, 1.0, 21)
     values[7] = 50.0  # spike
     values[20] = -40.0  # spike at the end of the run: hold the last good value
-    cleaned, report = clean_outliers(_toy(values), k=1.5)
+    cleaned, report = clean_outliers(_toy(values), scope="dataset", k=1.5)
     fixed = cleaned.p_k[:, 0, 0]
     assert fixed[7] == pytest.approx(0.35)  # midway between steps 6 and 8
     assert fixed[20] == pytest.approx(0.95)
@@ -153,7 +154,7 @@ def test_clean_outliers_interpolates_within_the_run():
     assert report.per_object == {"toy": 2}
     np.testing.assert_array_equal(np.delete(fixed, [7, 20]), np.delete(values, [7, 20]))
     assert cleaned.metadata["cleaning"]["total"] == 2
-    clean_again, rep2 = clean_outliers(_toy(np.linspace(0.0, 1.0, 21)))
+    clean_again, rep2 = clean_outliers(_toy(np.linspace(0.0, 1.0, 21)), scope="dataset")
     assert rep2.total == 0
     assert len(variable_names()) == 42 and variable_names()[0] == "p_k.f1.x"
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from anfis_torch.robot import AllegroHand, IKSettings, solve_ik
+from anfis_torch.hand import AllegroHand, IKSettings, solve_ik
 
 
 @pytest.fixture(scope="module")
@@ -91,4 +91,4 @@ def test_float32_ik(hand: AllegroHand):
 
 def test_solve_ik_shape_errors(hand: AllegroHand):
     with pytest.raises(ValueError, match=r"expected target of shape \(B, 3, 3\), got \(2, 3\)"):
-        solve_ik(hand.params, torch.zeros(2, 3), hand.q_rest_f, hand.q_rest_f, hand.lower_f, hand.upper_f)
+        solve_ik(hand.chain, torch.zeros(2, 3), hand.q_rest_f, hand.q_rest_f, hand.lower_f, hand.upper_f)

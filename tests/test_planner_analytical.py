@@ -8,8 +8,9 @@ import pytest
 import torch
 
 from anfis_torch.data import DEFAULT_OBJECTS, sample_grasps
-from anfis_torch.robot import AllegroHand, AnalyticalPlanner, PlannerSettings, StopReason
-from anfis_torch.robot.planner import axis_rotation, grasp_area, tip_distances
+from anfis_torch.geometry import axis_rotation, grasp_area, tip_distances
+from anfis_torch.hand import AllegroHand
+from anfis_torch.planning import AnalyticalPlanner, AnalyticalSettings, StopReason
 
 
 @pytest.fixture(scope="module")
@@ -54,7 +55,7 @@ def test_every_accepted_step_is_rigid_and_inside_the_limits(hand: AllegroHand, r
         assert (tip_distances(p) - d0[b]).abs().max().item() <= 1e-4
         assert bool((q >= hand.lower_f).all()) and bool((q <= hand.upper_f).all())
         margin = hand.limit_margin_f(q[1:]) if n else torch.ones(1)
-        assert bool((margin >= PlannerSettings().joint_margin).all())
+        assert bool((margin >= AnalyticalSettings().joint_margin).all())
 
 
 def test_accepted_steps_follow_the_rotation_about_the_centroid(rollouts):
@@ -78,7 +79,7 @@ def test_every_run_has_a_stop_reason_and_respects_theta_max(rollouts):
 
 
 def test_thumb_pivot_keeps_the_thumb_fixed(hand: AllegroHand, grasps):
-    planner = AnalyticalPlanner(hand, PlannerSettings(pivot="thumb"))
+    planner = AnalyticalPlanner(hand, AnalyticalSettings(pivot="thumb"))
     p0, q0 = grasps
     res = planner.step(p0, q0, 2, 1)
     assert bool(res.ok.any())
@@ -99,7 +100,7 @@ def test_step_is_batched_like_a_loop_and_deterministic(planner: AnalyticalPlanne
 
 
 def test_max_angle_stop(hand: AllegroHand, grasps):
-    planner = AnalyticalPlanner(hand, PlannerSettings(max_angle_deg=(2.0, 2.0, 2.0)))
+    planner = AnalyticalPlanner(hand, AnalyticalSettings(max_angle_deg=(2.0, 2.0, 2.0)))
     p0, q0 = grasps
     r = planner.rollout(p0[:1], q0[:1], 2, -1)
     assert int(r.n_steps[0]) == 4 and int(r.reason[0]) == StopReason.MAX_ANGLE
@@ -123,11 +124,11 @@ def test_checks_report_the_first_failure(hand: AllegroHand, planner: AnalyticalP
     assert StopReason(int(planner.check(p_close, q, ok, grasp_area(p_close))[0])) in (
         StopReason.FRICTION, StopReason.COLLISION,
     )  # fmt: skip
-    strict = AnalyticalPlanner(hand, PlannerSettings(friction_mu=0.01))
+    strict = AnalyticalPlanner(hand, AnalyticalSettings(friction_mu=0.01))
     assert int(strict.check(p, q, ok, area)[0]) == StopReason.FRICTION
     p_palm = p.clone()
     p_palm[0, 1] = torch.tensor([0.0, 0.0, -0.05], dtype=torch.float64)
-    loose = AnalyticalPlanner(hand, PlannerSettings(friction_mu=math.inf, min_area_ratio=0.0))
+    loose = AnalyticalPlanner(hand, AnalyticalSettings(friction_mu=math.inf, min_area_ratio=0.0))
     assert int(loose.check(p_palm, q, ok, area)[0]) == StopReason.PALM
 
 
@@ -140,18 +141,4 @@ def test_input_errors(planner: AnalyticalPlanner, grasps):
     with pytest.raises(ValueError, match=r"expected q of shape \(8, 3, 4\)"):
         planner.step(p0, q0[:2], 0, 1)
     with pytest.raises(ValueError, match="expected pivot"):
-        PlannerSettings(pivot="palm")
-
-
-def test_numpy_step_equals_torch_step(planner: AnalyticalPlanner, grasps):
-    p0, q0 = grasps
-    for b in range(0, p0.shape[0], 3):
-        for axis in range(3):
-            for sense in (1, -1):
-                ref = planner.step(p0[b : b + 1], q0[b : b + 1], axis, sense)
-                p, q, ok, why = planner.step_numpy(p0[b].numpy(), q0[b].numpy(), axis, sense)
-                assert abs(q - ref.q_next[0].numpy()).max() < 1e-9
-                assert abs(p - ref.p_next[0].numpy()).max() < 1e-12
-                assert ok == bool(ref.ok[0]) and why == int(ref.reason[0])
-    with pytest.raises(ValueError, match="expected axis"):
-        planner.step_numpy(p0[0].numpy(), q0[0].numpy(), 5, 1)
+        AnalyticalSettings(pivot="palm")

@@ -3,7 +3,7 @@
 Shapes: N samples, S sequences, F fingers (f1 index, f2 thumb, f3 middle), J joints.
 """
 
-from .clean import OutlierReport, clean_outliers, variable_names
+from .clean import CLEANING, DEFAULT_CLEANING, OutlierReport, apply_cleaning, clean_outliers, variable_names
 from .dataset import (
     SCHEMA,
     SCHEMA_VERSION,
@@ -30,6 +30,9 @@ __all__ = [
     "SCHEMA",
     "SCHEMA_VERSION",
     "SENSES",
+    "CLEANING",
+    "DEFAULT_CLEANING",
+    "apply_cleaning",
     "clean_outliers",
     "generate_dataset",
     "load_dataset",

@@ -19,10 +19,18 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from ..robot.hand import FINGERS
+from ..hand import FINGERS
 from .dataset import Dataset
 
-__all__ = ["OutlierReport", "clean_outliers", "variable_names"]
+__all__ = ["CLEANING", "DEFAULT_CLEANING", "OutlierReport", "apply_cleaning", "clean_outliers", "variable_names"]
+
+#: What a data set can be cleaned with: nothing, or box-whisker outlier replacement with
+#: quartiles per run or over the whole data set.
+CLEANING: tuple[str, ...] = ("none", "run", "dataset")
+#: The one default everywhere (data module, cache, command line): our simulated samples
+#: have no glitches; the IQR rule flags genuine extreme postures (the thumb's, mostly), and
+#: replacing them breaks ``FK(q_k) = p_k`` in those rows, so the closed loop drifts.
+DEFAULT_CLEANING: str = "none"
 
 _FIELDS = (("p_k", "xyz"), ("p_next", "xyz"), ("q_k", ("q1", "q2", "q3", "q4")), ("q_next", ("q1", "q2", "q3", "q4")))
 
@@ -83,7 +91,7 @@ def _fences(x: np.ndarray, k: float) -> tuple[np.ndarray, np.ndarray]:
     return q1 - k * iqr, q3 + k * iqr
 
 
-def clean_outliers(ds: Dataset, k: float = 1.5, scope: str = "dataset") -> tuple[Dataset, OutlierReport]:
+def clean_outliers(ds: Dataset, scope: str, k: float = 1.5) -> tuple[Dataset, OutlierReport]:
     """Replace box-whisker outliers by linear interpolation within their run.
 
     Args:
@@ -151,3 +159,10 @@ def clean_outliers(ds: Dataset, k: float = 1.5, scope: str = "dataset") -> tuple
         setattr(cleaned, name, arr)
     cleaned.metadata["cleaning"] = report.to_dict()
     return cleaned, report
+
+
+def apply_cleaning(ds: Dataset, clean: str) -> Dataset:
+    """``ds`` cleaned as ``clean`` asks (one of :data:`CLEANING`); ``"none"`` returns it as is."""
+    if clean not in CLEANING:
+        raise ValueError(f"expected clean one of {CLEANING}, got {clean!r}")
+    return ds if clean == "none" else clean_outliers(ds, scope=clean)[0]

@@ -20,8 +20,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from ..robot.hand import FINGER_NAMES, FINGERS  # noqa: E402
-from ..robot.planner import AXES  # noqa: E402
+from ..geometry import AXES  # noqa: E402
+from ..hand import FINGER_NAMES, FINGERS  # noqa: E402
 from .dataset import Dataset  # noqa: E402
 
 __all__ = ["boxplot_finger", "main", "make_figures", "stop_reason_table", "trajectories"]
@@ -62,7 +62,7 @@ def trajectories(ds: Dataset, path: Path, obj: int = 0) -> Path:
                 ax.plot(pts[:, 0], pts[:, 1], pts[:, 2], style, color=colors[f], label=f"{f} {'+' if sense > 0 else '-'}")
         ax.scatter(*(ds.seq_p0[s] * 1e3).T, color="k", s=12)
         steps = ds.seq_steps[s] * 0.5
-        ax.set_title(f"{ds.object_names[obj]}, about {AXES[a].upper()}: +{steps[0]:.1f} / -{steps[1]:.1f} deg", fontsize=9)
+        ax.set_title(f"{ds.object_names[obj]}, about {AXES[a]}: +{steps[0]:.1f} / -{steps[1]:.1f} deg", fontsize=9)
         ax.set_xlabel("x (mm)")
         ax.set_ylabel("y (mm)")
         ax.set_zlabel("z (mm)")
@@ -76,7 +76,7 @@ def trajectories(ds: Dataset, path: Path, obj: int = 0) -> Path:
 
 def stop_reason_table(ds: Dataset) -> str:
     """Markdown table: runs per stop reason for each object."""
-    from ..robot.planner import StopReason
+    from ..planning.analytical import StopReason
 
     reasons = [r for r in StopReason if r != StopReason.ACCEPTED]
     lines = ["| object | " + " | ".join(r.label for r in reasons) + " |", "|---" * (len(reasons) + 1) + "|"]

@@ -3,8 +3,9 @@
     python -m anfis_torch.data.generate --out data/allegro_rotations.npz [--seed 0] [--csv]
 
 Runs :func:`anfis_torch.data.generate_dataset` (4 objects x 15 sequences x 2
-runs), replaces box-whisker outliers by interpolation within their run
-(``--clean none`` keeps the raw samples), writes the .npz, the .json metadata
+runs), optionally replaces box-whisker outliers by interpolation within their run
+(``--clean run`` or ``dataset``; the default ``none`` keeps the raw samples, as the
+training does), writes the .npz, the .json metadata
 beside it and optionally the .csv, and prints counts, stop reasons, timings and
 the table of rotation reached.
 """
@@ -18,8 +19,8 @@ from pathlib import Path
 
 import torch
 
-from ..robot import PlannerSettings
-from .clean import clean_outliers
+from ..planning.analytical import AnalyticalSettings
+from .clean import CLEANING, DEFAULT_CLEANING, clean_outliers
 from .generator import GeneratorSettings, generate_dataset
 
 __all__ = ["main"]
@@ -30,17 +31,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=Path("data/allegro_rotations.npz"), help="output .npz (a .json beside it)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--pivot", choices=("centroid", "thumb"), default="centroid")
-    ap.add_argument("--clean", choices=("dataset", "run", "none"), default="dataset", help="outlier-quartile scope")
+    ap.add_argument("--clean", choices=CLEANING, default=DEFAULT_CLEANING, help="outlier replacement: none, or the quartile scope")
     ap.add_argument("--csv", action="store_true", help="also write the .csv export")
     ap.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's choice)")
     args = ap.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
-    settings = GeneratorSettings(planner=PlannerSettings(pivot=args.pivot))
+    settings = GeneratorSettings(planner=AnalyticalSettings(pivot=args.pivot))
     ds = generate_dataset(settings, seed=args.seed, progress=True)
     raw_counts = ds.metadata["counts"]
     if args.clean != "none":
-        ds, report = clean_outliers(ds, k=1.5, scope=args.clean)
+        ds, report = clean_outliers(ds, scope=args.clean, k=1.5)
         print(report.summary())
     path = ds.save(args.out)
     print(f"wrote {path} and {path.with_suffix('.json')}")

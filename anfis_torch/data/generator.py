@@ -18,8 +18,8 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 import torch
 
-from ..robot import AllegroHand, AnalyticalPlanner, PlannerSettings
-from ..robot.planner import AXES, StopReason
+from ..hand import AllegroHand
+from ..planning.analytical import AnalyticalPlanner, AnalyticalSettings, StopReason
 from .dataset import SENSES, Dataset
 from .objects import DEFAULT_OBJECTS, GraspSamplerSettings, ObjectSpec, sample_grasps
 
@@ -39,7 +39,7 @@ class GeneratorSettings:
 
     objects: tuple[ObjectSpec, ...] = DEFAULT_OBJECTS
     sequences_per_axis: int = 5
-    planner: PlannerSettings = field(default_factory=PlannerSettings)
+    planner: AnalyticalSettings = field(default_factory=AnalyticalSettings)
     grasps: GraspSamplerSettings = field(default_factory=GraspSamplerSettings)
 
     def to_dict(self) -> dict:

@@ -19,10 +19,11 @@ from dataclasses import asdict, dataclass
 
 import torch
 
-from ..robot import TIP_RADIUS, AllegroHand, AnalyticalPlanner
-from ..robot.planner import StopReason, grasp_area
+from ..geometry import grasp_area, rpy_matrix
+from ..hand import TIP_RADIUS, AllegroHand
+from ..planning.analytical import AnalyticalPlanner, StopReason
 
-__all__ = ["DEFAULT_OBJECTS", "GraspSamplerSettings", "Grasps", "ObjectSpec", "rpy_matrix", "sample_grasps", "surface_point"]
+__all__ = ["DEFAULT_OBJECTS", "GraspSamplerSettings", "Grasps", "ObjectSpec", "sample_grasps", "surface_point"]
 
 SHAPES = ("sphere", "cylinder", "box", "ellipsoid")
 
@@ -64,16 +65,6 @@ DEFAULT_OBJECTS: tuple[ObjectSpec, ...] = (
     ObjectSpec("box", "box", (0.022, 0.035, 0.026), (0.098, 0.020, 0.018), (0.0, 0.0, 10.0)),
     ObjectSpec("egg", "ellipsoid", (0.020, 0.032, 0.022), (0.095, 0.020, 0.018), (0.0, 0.0, 0.0)),
 )
-
-
-def rpy_matrix(rpy: torch.Tensor) -> torch.Tensor:
-    """Roll-pitch-yaw (rad) to rotation matrices, R = Rz(y) Ry(p) Rx(r): (B, 3) -> (B, 3, 3)."""
-    r, p, y = rpy.unbind(-1)
-    cr, sr, cp, sp, cy, sy = r.cos(), r.sin(), p.cos(), p.sin(), y.cos(), y.sin()
-    row0 = torch.stack([cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], -1)
-    row1 = torch.stack([sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], -1)
-    row2 = torch.stack([-sp, cp * sr, cp * cr], -1)
-    return torch.stack([row0, row1, row2], -2)
 
 
 def surface_point(spec: ObjectSpec, direction: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

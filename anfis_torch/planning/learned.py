@@ -1,4 +1,4 @@
-"""ANFIS planner: next fingertips from the current ones (PP), joints from those (IK).
+"""The learned planner: next fingertips from the current ones (ANFIS-PP), joints from those (ANFIS-IK).
 
 ``ANFISPlanner(fingertips (B, F, 3), axis, sense) -> (fingertips_next (B, F, 3),
 joints_next (B, F, J))`` with F = 3 (f1 index, f2 thumb, f3 middle), J = 4, palm
@@ -19,11 +19,10 @@ from typing import List, Tuple
 import torch
 from torch import Tensor, nn
 
+from ..geometry import AXES
 from ..model import ANFIS
 
-__all__ = ["ANFISPlanner", "AXES", "PP_FRAMES", "PP_KEYS", "pp_key", "pp_origin"]
-
-AXES = ("X", "Y", "Z")
+__all__ = ["ANFISPlanner", "PP_FRAMES", "PP_KEYS", "frame_origin", "pp_key", "pp_origin"]
 #: frames the PP inputs can be expressed in (origin subtracted from every fingertip)
 PP_FRAMES = ("palm", "centroid", "thumb")
 #: PP bank order: key = 2 * axis + (sense > 0)

@@ -1,13 +1,13 @@
 """Training pipeline: Lightning driver, data module, evaluation, report, export."""
 
 from .datamodule import BANK_NAMES, RotationDataModule, bank_arrays, bank_name, cached_dataset
-from .evaluation import closed_loop, one_step_errors, rotation_about_axis
+from .evaluation import closed_loop, one_step_errors
 from .export import export_planner, save_banks
 from .module import HybridANFISModule
 from .pipeline import build_planner, run
 
 __all__ = [
     "BANK_NAMES", "RotationDataModule", "HybridANFISModule", "bank_arrays", "bank_name", "cached_dataset",
-    "closed_loop", "one_step_errors", "rotation_about_axis", "export_planner", "save_banks",
+    "closed_loop", "one_step_errors", "export_planner", "save_banks",
     "build_planner", "run",
 ]

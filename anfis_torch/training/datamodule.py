@@ -1,6 +1,6 @@
 """The rotation data set as ANFIS bank inputs/targets, under Lightning.
 
-Banks (DESIGN §5):
+Banks (docs/architecture.md, "The planner and what counts"):
 
 * ``ik``: 12 systems, system ``4 f + j`` maps fingertip ``f`` to joint ``j``;
 * ``pp_<axis>_<neg|pos>``: 9 systems each, system ``3 f + c`` maps fingertip ``f``
@@ -29,10 +29,11 @@ from torch import Tensor
 from torch.utils.data import DataLoader, Dataset as TorchDataset
 
 from ..checks import parse_dtype
-from ..data.clean import clean_outliers
+from ..data.clean import CLEANING, DEFAULT_CLEANING, apply_cleaning
 from ..data.dataset import Dataset, load_dataset, split_leave_one_object_out
 from ..data.generate import GeneratorSettings, generate_dataset
-from ..planner import AXES, pp_origin
+from ..geometry import AXES
+from ..planning import pp_origin
 from .evaluation import IK_NAMES, PP_NAMES
 
 __all__ = ["RotationDataModule", "bank_name", "BANK_NAMES", "cached_dataset", "bank_arrays"]
@@ -51,14 +52,13 @@ _IK_FINGER = np.arange(12) // 4
 
 
 def cached_dataset(cache_dir: Path, seed: int, sequences_per_axis: int = 5,
-                   clean: str = "run", progress: bool = False) -> Tuple[Dataset, Path]:
+                   clean: str = DEFAULT_CLEANING, progress: bool = False) -> Tuple[Dataset, Path]:
     """The generated data set for these settings, from the cache or made (and cached) now.
 
-    ``clean``: box-whisker outlier replacement with quartiles per ``"run"`` (default)
-    or over the whole ``"dataset"``, or ``"none"``.
+    ``clean``: one of :data:`~anfis_torch.data.clean.CLEANING` (default ``"none"``).
     """
-    if clean not in ("run", "dataset", "none"):
-        raise ValueError(f"expected clean 'run', 'dataset' or 'none', got {clean!r}")
+    if clean not in CLEANING:
+        raise ValueError(f"expected clean one of {CLEANING}, got {clean!r}")
     settings = GeneratorSettings(sequences_per_axis=sequences_per_axis)
     key = json.dumps({"settings": settings.to_dict(), "seed": seed, "clean": clean}, sort_keys=True,
                      default=str)
@@ -68,8 +68,7 @@ def cached_dataset(cache_dir: Path, seed: int, sequences_per_axis: int = 5,
         return load_dataset(path), path
     log.info("generating the data set (%s): not in the cache", path)
     ds = generate_dataset(settings, seed=seed, progress=progress)
-    if clean != "none":
-        ds, _ = clean_outliers(ds, scope=clean)
+    ds = apply_cleaning(ds, clean)
     ds.save(path)
     return ds, path
 
@@ -120,8 +119,9 @@ class RotationDataModule(L.LightningDataModule):
         sequences_per_axis: initial grasps per object and axis (paper: 5).
         val_source: ``"test_object"``, ``"sequences"`` or ``"none"``.
         val_fraction: share of training sequences held out when ``val_source="sequences"``.
-        clean: box-whisker outlier replacement on the generated data (paper §3) with
-            quartiles per ``"run"`` (default), over the whole ``"dataset"``, or ``"none"``.
+        clean: box-whisker outlier replacement on the generated data (the paper's cleaning) with
+            quartiles per ``"run"``, over the whole ``"dataset"``, or ``"none"`` (default; see
+            :data:`~anfis_torch.data.clean.DEFAULT_CLEANING`).
             Dataset-wide quartiles flag the tails of the workspace, not glitches, and
             replacing them breaks ``FK(q) = p`` in those samples.
         pp_residual: PP targets are ``P_k+1 - P_k``.
@@ -132,7 +132,7 @@ class RotationDataModule(L.LightningDataModule):
 
     def __init__(self, test_object: str | int = "box", path: Optional[str] = None,
                  cache_dir: str = "data_cache", seed: int = 0, sequences_per_axis: int = 5,
-                 val_source: str = "test_object", val_fraction: float = 0.2, clean: str = "none", pp_residual: bool = True, pp_frame: str = "centroid", chunk: int = 2048,
+                 val_source: str = "test_object", val_fraction: float = 0.2, clean: str = DEFAULT_CLEANING, pp_residual: bool = True, pp_frame: str = "centroid", chunk: int = 2048,
                  dtype: str = "float64") -> None:
         super().__init__()
         if val_source not in ("test_object", "sequences", "none"):

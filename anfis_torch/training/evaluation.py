@@ -20,39 +20,14 @@ from typing import Dict, List
 import torch
 from torch import Tensor
 
-from ..planner import AXES, ANFISPlanner
-from ..robot import AllegroHand
-from ..robot.planner import AnalyticalPlanner, grasp_area
+from ..geometry import AXES, grasp_area, rotation_about_axis, tip_distances
+from ..hand import AllegroHand
+from ..planning import ANFISPlanner, AnalyticalPlanner
 
-__all__ = ["one_step_errors", "closed_loop", "rotation_about_axis", "Trajectory", "PP_NAMES", "IK_NAMES"]
+__all__ = ["one_step_errors", "closed_loop", "Trajectory", "PP_NAMES", "IK_NAMES"]
 
 PP_NAMES = [f"f{f + 1}_{c}" for f in range(3) for c in "xyz"]
 IK_NAMES = [f"f{f + 1}_q{j + 1}" for f in range(3) for j in range(4)]
-
-
-def rotation_about_axis(p0: Tensor, p: Tensor, axis: int) -> Tensor:
-    """Signed angle (deg) of the best-fit rotation from triangle ``p0`` to ``p`` about ``axis``.
-
-    ``p0: (B, F, 3)``, ``p: (B, T, F, 3)`` -> ``(B, T)``.
-    """
-    a = p0 - p0.mean(-2, keepdim=True)  # (B, F, 3)
-    b = p - p.mean(-2, keepdim=True)  # (B, T, F, 3)
-    h = torch.einsum("bfi,btfj->btij", a, b)  # (B, T, 3, 3) cross-covariance
-    u, _, vh = torch.linalg.svd(h)
-    d = torch.sign(torch.linalg.det(vh.transpose(-1, -2) @ u.transpose(-1, -2)))
-    corr = torch.ones_like(h[..., 0])  # (B, T, 3)
-    corr[..., -1] = d
-    r = vh.transpose(-1, -2) @ torch.diag_embed(corr) @ u.transpose(-1, -2)  # (B, T, 3, 3): b = R a
-    skew = 0.5 * (r - r.transpose(-1, -2))
-    sin_vec = torch.stack([skew[..., 2, 1], skew[..., 0, 2], skew[..., 1, 0]], -1)  # sin(theta) n
-    cos = (r.diagonal(dim1=-2, dim2=-1).sum(-1) - 1) / 2
-    return torch.rad2deg(torch.atan2(sin_vec[..., axis], cos))
-
-
-def _tip_distances(p: Tensor) -> Tensor:
-    """``(..., F, 3) -> (..., 3)`` distances f1-f2, f1-f3, f2-f3."""
-    i, j = torch.tensor([0, 0, 1]), torch.tensor([1, 2, 2])
-    return (p[..., i, :] - p[..., j, :]).norm(dim=-1)
 
 
 @torch.no_grad()
@@ -141,10 +116,10 @@ def _rollout_analytical(analytical: AnalyticalPlanner, p0: Tensor, q0: Tensor, a
 
 
 def _metrics(traj: Trajectory, p0: Tensor, axis: int, hand: AllegroHand) -> Dict[str, object]:
-    achieved = rotation_about_axis(p0.double(), traj.fingertips, axis)  # (B, T+1)
+    achieved = rotation_about_axis(p0.double()[:, None], traj.fingertips, axis)  # (B, T+1)
     err = (achieved - traj.commanded).abs()
     err = torch.where(traj.alive, err, torch.zeros_like(err))
-    dist = _tip_distances(traj.fingertips)  # (B, T+1, 3)
+    dist = tip_distances(traj.fingertips)  # (B, T+1, 3)
     distortion = ((dist - dist[:, :1]).abs() * 1000.0).amax(-1)  # (B, T+1) mm
     distortion = torch.where(traj.alive, distortion, torch.zeros_like(distortion))
     lo, hi = hand.lower_f.double(), hand.upper_f.double()

@@ -18,12 +18,13 @@ import numpy as np
 import torch
 from omegaconf import DictConfig
 
-from ..planner import AXES, ANFISPlanner
-from ..robot import AllegroHand
-from ..robot.planner import AnalyticalPlanner
+from ..geometry import AXES
+from ..hand import AllegroHand
+from ..planning import ANFISPlanner, AnalyticalPlanner
 from .datamodule import BANK_NAMES, RotationDataModule
 from .evaluation import closed_loop, one_step_errors
-from .export import export_planner, save_banks, write_json
+from ..io import write_json
+from .export import export_planner, save_banks
 from .figures import (plot_joint_trajectories, plot_mf_banks, plot_predicted_vs_expected,
                       plot_trajectories)
 from .module import HybridANFISModule
@@ -85,7 +86,7 @@ def run(cfg: DictConfig) -> dict:
                                           (test.p_k, test.p_next, test.q_k, test.axis, test.sense)))
     hand = AllegroHand(dtype=torch.float64)
     analytical = AnalyticalPlanner(hand)
-    pcfg = cfg.planner
+    pcfg = cfg.evaluation
     grasps = _grasps_per_axis(dm, int(pcfg.max_grasps))
     amplitude = {a: float(pcfg.amplitude_deg[a]) for a in AXES}
     loop, trajs = closed_loop(planner, hand, analytical, grasps, amplitude, int(pcfg.cycles))

@@ -1,8 +1,7 @@
 # Deploy the exported planner on the Allegro hand over CAN (deploy/run.py).
-# This file lives in configs/deploy/ (not configs/deploy.yaml) so that the
-# training config groups in configs/ (planner/, data/, ...) do not capture the
-# deploy overrides: with a `planner` group beside it, `planner=PATH` would be
-# read as a group choice.
+# This file lives in configs/deploy/, apart from the training config groups in
+# configs/ (data/, model/, evaluation/, ...), so that no training group can
+# capture a deploy override such as `planner=PATH` (the planner file).
 #   python -m deploy.run planner=PATH axis=x angle=30 cycles=5 bus=sim
 #   python -m deploy.run planner=PATH bus=socketcan channel=can0
 #   python -m deploy.run planner=PATH bus=pcan

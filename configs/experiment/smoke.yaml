@@ -5,7 +5,7 @@ data:
 trainer:
   max_epochs: 3
   enable_progress_bar: false
-planner:
+evaluation:
   cycles: 1
   max_grasps: 1
   amplitude_deg: {X: 1.0, Y: 1.0, Z: 1.0}

@@ -13,7 +13,7 @@ import can
 import pytest
 
 from deploy.kinematics import HandModel, load_hand_model
-from deploy.planner import LoadedPlanner, load_planner
+from deploy.planner_file import LoadedPlanner, load_planner
 
 
 def open_buses(created: list[can.BusABC]) -> list[can.BusABC]:

@@ -16,7 +16,7 @@ import numpy as np
 from deploy import protocol
 from deploy.kinematics import HandModel
 from deploy.loop import DeployLoop, LoopConfig, RunResult
-from deploy.planner import LoadedPlanner
+from deploy.planner_file import LoadedPlanner
 from deploy.sim_hand import SimHand, SimParams
 from deploy.transport import Transport
 

@@ -1,11 +1,10 @@
-"""The deploy hand model: FK against pytorch-kinematics and golden values, gravity two ways."""
+"""The deploy side's numpy face of the hand model: golden FK, pytorch-kinematics, Jacobians, the one IK, gravity."""
 
 from __future__ import annotations
 
-import importlib.util
-
 import numpy as np
 import pytest
+import pytorch_kinematics as pk
 import torch
 
 from deploy.kinematics import DEFAULT_URDF, PLANNER_FINGERS, TIP_LINKS, HandModel
@@ -38,7 +37,6 @@ def test_limits_and_names(model: HandModel):
 
 
 def test_fk_matches_pytorch_kinematics(model: HandModel):
-    pk = pytest.importorskip("pytorch_kinematics")
     chain = pk.build_chain_from_urdf(DEFAULT_URDF.read_bytes()).to(dtype=torch.float64)
     rng = np.random.default_rng(0)
     q = rng.uniform(model.lower, model.upper, size=(20, 16))
@@ -60,101 +58,39 @@ def test_jacobian_matches_finite_differences(model: HandModel):
             np.testing.assert_allclose(J[f, :, j], num, atol=1e-8)
 
 
-@pytest.mark.skipif(importlib.util.find_spec("anfis_torch.robot") is None, reason="anfis_torch.robot not installed")
-def test_fingertips_match_project_robot(model: HandModel):
-    from anfis_torch.robot import AllegroHand
-
-    hand = AllegroHand()
-    q = np.random.default_rng(2).uniform(model.lower, model.upper, size=(8, 16))
-    ref = hand.fingertips(torch.tensor(q, dtype=torch.float64)).numpy()  # (B, F, 3) f1, f2, f3
-    ours = np.stack([model.fingertips(qi) for qi in q])
-    np.testing.assert_allclose(ours, ref, atol=1e-6)
-
-
-# A two-link planar finger on revolute y joints, with inertials off the joint axes,
-# to check the gravity model against a hand computation and dV/dq.
-_PENDULUM = """<?xml version="1.0"?>
-<robot name="p">
-  <link name="palm_link"/>
-  {fingers}
-</robot>"""
-_FINGER = """
-  <link name="l{f}0"><inertial><origin xyz="0 0 0.01"/><mass value="0.1"/>
-    <inertia ixx="1e-5" ixy="0" ixz="0" iyy="2e-5" iyz="0" izz="3e-5"/></inertial></link>
-  <link name="l{f}1"><inertial><origin xyz="0 0 0.02"/><mass value="0.2"/>
-    <inertia ixx="1e-5" ixy="0" ixz="0" iyy="1e-5" iyz="0" izz="1e-5"/></inertial></link>
-  <link name="l{f}2"><inertial><origin xyz="0.01 0 0.03" rpy="0.3 0 0"/><mass value="0.05"/>
-    <inertia ixx="2e-6" ixy="1e-7" ixz="0" iyy="3e-6" iyz="0" izz="4e-6"/></inertial></link>
-  <link name="l{f}3"><inertial><origin xyz="0 0 0.01"/><mass value="0.03"/>
-    <inertia ixx="1e-6" ixy="0" ixz="0" iyy="1e-6" iyz="0" izz="1e-6"/></inertial></link>
-  <link name="{tip}"><inertial><mass value="0.02"/><inertia ixx="1e-7" ixy="0" ixz="0" iyy="1e-7" iyz="0" izz="1e-7"/></inertial></link>
-  <joint name="j{f}0" type="revolute"><parent link="palm_link"/><child link="l{f}0"/>
-    <origin xyz="0 {y} 0"/><axis xyz="0 1 0"/><limit lower="-2" upper="2"/></joint>
-  <joint name="j{f}1" type="revolute"><parent link="l{f}0"/><child link="l{f}1"/>
-    <origin xyz="0 0 0.05"/><axis xyz="0 1 0"/><limit lower="-2" upper="2"/></joint>
-  <joint name="j{f}2" type="revolute"><parent link="l{f}1"/><child link="l{f}2"/>
-    <origin xyz="0 0 0.04"/><axis xyz="1 0 0"/><limit lower="-2" upper="2"/></joint>
-  <joint name="j{f}3" type="revolute"><parent link="l{f}2"/><child link="l{f}3"/>
-    <origin xyz="0 0 0.03" rpy="0 0.2 0"/><axis xyz="0 1 0"/><limit lower="-2" upper="2"/></joint>
-  <joint name="t{f}" type="fixed"><parent link="l{f}3"/><child link="{tip}"/><origin xyz="0 0 0.02"/></joint>
-"""
+def test_ik_returns_the_same_posture_from_any_start(model: HandModel):
+    """One target, five starts spread over the joint ranges: one posture (the redundancy is resolved)."""
+    q_goal = np.radians(HOME_DEG)
+    q_goal[:4] = (0.1, 0.6, 0.7, 0.5)
+    q_goal[12:] = (1.0, 0.6, 0.5, 0.6)
+    q_goal[4:8] = (0.0, 0.7, 0.8, 0.3)
+    target = model.fingertips(q_goal)  # (F, 3)
+    rng = np.random.default_rng(7)
+    sols = []
+    for _ in range(5):
+        q0 = q_goal + rng.uniform(-0.25, 0.25, 16)
+        q, err = model.solve_fingertips(np.clip(q0, model.lower, model.upper), target)
+        assert err < 1e-7
+        sols.append(q)
+    sols = np.stack(sols)
+    planner_joints = [4 * f + j for f in PLANNER_FINGERS for j in range(4)]
+    spread = sols[:, planner_joints].max(0) - sols[:, planner_joints].min(0)
+    assert spread.max() < 1e-6, f"expected one posture, got joint spreads up to {spread.max():.2e} rad"
 
 
-@pytest.fixture(scope="module")
-def synthetic() -> HandModel:
-    fingers = "".join(_FINGER.format(f=f, tip=tip, y=0.03 * f) for f, tip in enumerate(TIP_LINKS))
-    return HandModel(_PENDULUM.format(fingers=fingers))
+def test_gravity_is_the_hand_models(model: HandModel):
+    q = np.radians([0, 40, 30, 30, 0, 40, 30, 30, 0, 40, 30, 30, 60, 25, 15, 45])
+    g = np.array([0.0, 0.0, -9.81])
+    expected = model.hand.gravity_torques(torch.tensor(q), torch.tensor(g))[0].numpy()
+    np.testing.assert_allclose(model.gravity_torques(q, g), expected, rtol=0, atol=1e-15)  # same kernel, numpy
+    assert np.abs(expected).max() > 0.01  # the project URDF carries inertials
 
 
-def test_gravity_first_joint_by_hand(synthetic: HandModel):
-    """All joints at 0, gravity along -x: joint 0 (axis y) holds sum m_k * g * z_k."""
-    g = np.array([-9.81, 0.0, 0.0])
-    G = synthetic.gravity_torques(np.zeros(16), g)
-    # COM heights above joint 0: 0.01, 0.05+0.02, 0.09+0.03, then link 3 pitched by 0.2 rad at
-    # 0.12: its COM 0.01 and the lumped tip 0.02 along its tilted z
-    z = np.array([0.01, 0.07, 0.12, 0.12 + 0.01 * np.cos(0.2), 0.12 + 0.02 * np.cos(0.2)])
-    m = np.array([0.1, 0.2, 0.05, 0.03, 0.02])
-    # turning about +y moves a point at height z towards +x, against gravity (-x):
-    # V = sum m g x_k, dV/dq0 = sum m g z_k > 0
-    expected = (m * 9.81 * z).sum()
-    assert G[0] == pytest.approx(expected, rel=1e-9)
-    assert G[2] == pytest.approx(0.0, abs=1e-12)  # joint 2 turns about x: no moment from a weight along -x
-
-
-@pytest.mark.parametrize("seed", [0, 1, 2])
-def test_gravity_is_gradient_of_potential(synthetic: HandModel, seed: int):
-    rng = np.random.default_rng(seed)
-    q = rng.uniform(-1.5, 1.5, 16)
-    g = rng.normal(size=3) * 5
-    G = synthetic.gravity_torques(q, g)
-    eps = 1e-6
-    num = np.array(
-        [(synthetic.potential_energy(q + eps * e, g) - synthetic.potential_energy(q - eps * e, g)) / (2 * eps) for e in np.eye(16)]
-    )
-    np.testing.assert_allclose(G, num, atol=1e-9)
-
-
-def test_mass_matrix_diagonal_matches_kinetic_energy(synthetic: HandModel):
-    """M_ii from the model equals 2 T / qd_i^2 computed from link velocities (finite differences)."""
-    q = np.random.default_rng(3).uniform(-1, 1, 16)
-    Mdiag = synthetic.mass_matrix_diagonal(q)
-    eps = 1e-6
-    for i in (0, 1, 2, 3, 13):
-        e = np.zeros(16)
-        e[i] = eps
-        Fp, Fm = synthetic.joint_frames(q + e), synthetic.joint_frames(q - e)
-        T2 = 0.0
-        f = i // 4
-        for k in range(4):
-            Rp, Rm = Fp[f, k, :3, :3], Fm[f, k, :3, :3]
-            cp = Rp @ synthetic.coms[f, k] + Fp[f, k, :3, 3]
-            cm = Rm @ synthetic.coms[f, k] + Fm[f, k, :3, 3]
-            v = (cp - cm) / (2 * eps)
-            W = (Rp - Rm) / (2 * eps) @ ((Rp + Rm) / 2).T  # skew(omega)
-            w = np.array([W[2, 1], W[0, 2], W[1, 0]])
-            I_w = ((Rp + Rm) / 2) @ synthetic.inertias[f, k] @ ((Rp + Rm) / 2).T
-            T2 += synthetic.masses[f, k] * v @ v + w @ I_w @ w
-        assert Mdiag[i] == pytest.approx(T2, rel=1e-5)
+def test_shapes_are_checked(model: HandModel):
+    with pytest.raises(ValueError, match=r"expected a joint vector of shape \(16,\), got \(15,\)"):
+        model.fingertips(np.zeros(15))
+    with pytest.raises(ValueError, match=r"expected targets of shape \(3, 3\)"):
+        model.solve_fingertips(np.zeros(16), np.zeros((4, 3)))
 
 
 def test_bad_urdf_is_named():
@@ -164,15 +100,3 @@ def test_bad_urdf_is_named():
         from deploy.kinematics import load_hand_model
 
         load_hand_model("/nonexistent/hand.urdf")
-
-
-def test_project_urdf_carries_inertials_for_gravity(model: HandModel):
-    """The project URDF has link inertials: gravity torques are real and the gradient of the potential."""
-    q = np.radians([0, 40, 30, 30, 0, 40, 30, 30, 0, 40, 30, 30, 60, 25, 15, 45])
-    g = np.array([0.0, 0.0, -9.81])
-    G = model.gravity_torques(q, g)
-    assert np.abs(G).max() > 0.01  # N m: the fingers weigh something
-    eps = 1e-6
-    num = np.array([(model.potential_energy(q + eps * e, g) - model.potential_energy(q - eps * e, g)) / (2 * eps)
-                    for e in np.eye(16)])
-    np.testing.assert_allclose(G, num, atol=1e-9)

@@ -15,7 +15,7 @@ from deploy import protocol
 from deploy.kinematics import PLANNER_FINGERS, HandModel
 from deploy.loop import active_joints
 from deploy.outputs import SUMMARY_KEYS, write_run_dir
-from deploy.planner import LoadedPlanner, load_planner
+from deploy.planner_file import LoadedPlanner, load_planner
 from deploy.safety import STOP_REASONS
 from deploy.sim_hand import SimParams
 from deploy.transport import Transport

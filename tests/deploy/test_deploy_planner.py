@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from deploy.kinematics import PLANNER_FINGERS, HandModel
-from deploy.planner import LoadedPlanner, PlannerFileError, load_planner
+from deploy.planner_file import LoadedPlanner, PlannerFileError, load_planner
 from deploy.safety import PlannerFault
 from deploy.sim_hand import DEFAULT_POSE_DEG
 

@@ -50,7 +50,7 @@ def test_command_line_choices():
     lc = loop_config(c)
     assert (lc.axis, lc.sense, lc.angle_deg, lc.cycles, lc.total_steps) == (2, -1, 12.0, 2, 96)
     assert sim_params(c).fault == "silent" and sim_params(c).fault_after_s == 0.5
-    with pytest.raises(ValueError, match="expected axis one of x, y, z, got 'w'"):
+    with pytest.raises(ValueError, match=r"expected an axis X, Y, Z \(or 0, 1, 2\), got 'w'"):
         loop_config(_compose(["axis=w"]))
 
 
@@ -148,9 +148,12 @@ def test_hand_in_another_process_over_udp_multicast(standin, model, tmp_path):
 
 
 def test_deploy_imports_no_training_code():
+    """deploy uses the hand model, the geometry and the file writer of anfis_torch, and nothing else of it."""
     code = (
         "import sys, deploy.run, deploy.loop, deploy.sim_hand, deploy.standin_planner\n"
-        "bad = sorted(m for m in sys.modules if m.split('.')[0] in ('anfis_torch', 'lightning', 'pytorch_lightning', 'tensorboard'))\n"
+        "allowed = ('anfis_torch', 'anfis_torch.hand', 'anfis_torch.geometry', 'anfis_torch.io')\n"
+        "bad = sorted(m for m in sys.modules if m.split('.')[0] in ('lightning', 'pytorch_lightning', 'tensorboard', 'hydra')"
+        " or (m.startswith('anfis_torch') and not any(m == a or m.startswith(a + '.') for a in allowed)))\n"
         "assert not bad, bad\n"
     )
     env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))

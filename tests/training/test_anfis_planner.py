@@ -1,11 +1,9 @@
-import math
 
 import pytest
 import torch
 
 from anfis_torch import ANFIS
-from anfis_torch.planner import PP_FRAMES, ANFISPlanner, pp_key, pp_origin
-from anfis_torch.training.evaluation import rotation_about_axis
+from anfis_torch.planning import PP_FRAMES, ANFISPlanner, pp_key, pp_origin
 
 
 def _random_bank(s, seed):
@@ -73,22 +71,3 @@ def test_planner_rejects_bad_inputs(parts):
         planner(torch.zeros(2, 3, 4, dtype=torch.float64), 0, 1)
     with pytest.raises(ValueError, match="expected axis in"):
         planner(torch.zeros(2, 3, 3, dtype=torch.float64), 0, 0)
-
-
-def test_rotation_about_axis_recovers_known_rotation():
-    g = torch.Generator().manual_seed(0)
-    p0 = torch.rand(4, 3, 3, generator=g, dtype=torch.float64)
-    angles = torch.tensor([0.0, 5.0, -12.5, 40.0], dtype=torch.float64)
-    for axis in range(3):
-        rot = []
-        for a in torch.deg2rad(angles):
-            c, s = math.cos(a), math.sin(a)
-            m = torch.eye(3, dtype=torch.float64)
-            i, j = [(1, 2), (2, 0), (0, 1)][axis]
-            m[i, i], m[i, j], m[j, i], m[j, j] = c, -s, s, c
-            rot.append(m)
-        rot = torch.stack(rot)  # (T, 3, 3)
-        centre = p0.mean(1, keepdim=True)
-        p = torch.einsum("tij,bfj->btfi", rot, p0 - centre) + centre.unsqueeze(1) + 0.01  # + a translation
-        got = rotation_about_axis(p0, p, axis)
-        torch.testing.assert_close(got, angles.expand(4, -1), atol=1e-9, rtol=0)

@@ -101,4 +101,4 @@ def test_every_config_instantiates(overrides, tmp_path):
         assert instantiate(cfg.logger) is not None
     for cb in cfg.callbacks.values():
         assert instantiate(cb) is not None
-    assert set(cfg.planner.amplitude_deg) == {"X", "Y", "Z"}
+    assert set(cfg.evaluation.amplitude_deg) == {"X", "Y", "Z"}
