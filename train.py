@@ -16,6 +16,12 @@ def main(cfg: DictConfig) -> float:
         a = pair["anfis"]
         print(f"closed loop {axis}: commanded {a['commanded_deg']:.1f} deg, achieved {a['achieved_deg']:.2f}, "
               f"max error {a['rotation_error_deg']:.3f} deg, distortion {a['grasp_distortion_mm']:.3f} mm")
+    for axis, pair in report.get("physics", {}).items():
+        if axis not in ("X", "Y", "Z"):
+            continue
+        cells = [f"{name} {m['commanded_deg']:.1f} -> {m['object_deg']:.1f} deg (dropped {m['dropped']}/{m['grasps']})"
+                 for name, m in pair.items()]
+        print(f"physics {axis} ({report['physics']['object']}): " + ", ".join(cells))
     return float(report["ik"]["mean_mse_rad2"])  # the sweep objective
 
 

@@ -6,6 +6,7 @@ defaults:
   - logger: tensorboard
   - callbacks: default
   - evaluation: default
+  - physics: default
   - hydra: default
   - experiment: null
   - _self_

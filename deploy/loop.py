@@ -23,7 +23,8 @@ Each cycle, when all four fingers' position frames have arrived (the driver's
 5. joint PD with the driver's default gains (``gains_pd.yaml``: kp 4000, kd
    150/200/150/150, thumb 300/200/200/150, in duty counts per rad and rad/s)
    plus gravity compensation from the URDF inertials:
-   ``tau = (kp e - kd v) / K + G(q)``; torque clip; four torque frames.
+   ``tau = (kp (e + s) - kd v) / K + G(q)``, ``s`` the optional squeeze (grasp force,
+   :mod:`deploy.grasp_force`); torque clip; four torque frames.
 
 The ring finger is held in a fixed pose.  Any exit ends in
 :func:`deploy.safety.safe_stop`.
@@ -47,6 +48,7 @@ import torch
 from anfis_torch.geometry import rotation_about_axis
 
 from deploy import protocol
+from deploy.grasp_force import squeeze_offset
 from deploy.kinematics import PLANNER_FINGERS, RING_FINGER, HandModel
 from deploy.planner_file import LoadedPlanner
 from deploy.realtime import set_realtime
@@ -105,6 +107,7 @@ class LoopConfig:
     reach_tol: float = 0.003
     max_cycles_per_step: int = 20
     settle_cycles: int = 10
+    squeeze_m: float = 0.0  # grasp force: PD targets this far toward the fingertip centroid (deploy/grasp_force.py)
     planner_feedback: str = "predicted"
     lookahead: bool = True
     ring_pose_deg: Sequence[float] | None = None
@@ -133,6 +136,8 @@ class LoopConfig:
             raise ValueError(f"expected angle >= step > 0 degrees, got angle {self.angle_deg}, step {self.step_deg}")
         if self.cycles < 1:
             raise ValueError(f"expected at least one cycle, got {self.cycles}")
+        if not 0.0 <= self.squeeze_m <= 0.01:
+            raise ValueError(f"expected a squeeze of 0 to 10 mm, got {self.squeeze_m * 1e3} mm")
         if self.planner_feedback not in ("predicted", "measured"):
             raise ValueError(f"expected planner_feedback 'predicted' or 'measured', got {self.planner_feedback!r}")
         for name in ("kp", "kd"):
@@ -368,6 +373,7 @@ class DeployLoop:
         cmd = self.shaper.clamp(q0)
         tips0 = model.fingertips(q0)  # (F, 3)
         self.guard.check_input(tips0)
+        squeeze = squeeze_offset(model, goal, tips0, cfg.squeeze_m)  # (16,) PD-only grasp force
         # the start pose is within the limits and the planner's range: servo on, and act on the
         # next set (the first one is old by now)
         self.transport.send(protocol.encode_system_on(self.transport.device_id))
@@ -438,6 +444,7 @@ class DeployLoop:
                     new_goal[act_idx] = joints_next.reshape(12)  # (F, J) -> (12,) in planner order
                     self.shaper.check_target(new_goal, act)
                     goal = self.shaper.clamp(new_goal)
+                    squeeze = squeeze_offset(model, goal, tips_next, cfg.squeeze_m)
                     predicted = tips_next
                     res.step_cycles.append(since_step)
                     steps += 1
@@ -451,7 +458,7 @@ class DeployLoop:
                 kc = int(e_cmd.argmax())
                 self.tracking.cycle(float(e_cmd[kc]), act[kc])
                 # joint PD (duty counts) / K + gravity compensation (N m)
-                tau = (self.kp * (cmd - q) - self.kd * vf) / self.k
+                tau = (self.kp * (cmd + squeeze - q) - self.kd * vf) / self.k
                 if cfg.gravity_compensation:
                     tau = tau + model.gravity_torques(q, self.gravity)
                 tau = self.clip(tau)

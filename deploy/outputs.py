@@ -2,8 +2,11 @@
 
 * ``summary.json``: the contract ``{"stop_reason", "cycles", "planner_steps",
   "loop_ms": {"p50", "p99", "max"}, "missed_cycles", "max_tracking_error_rad",
-  "unknown_frames"}`` and nothing else (definitions: :class:`deploy.loop.RunResult`;
-  ``loop_ms`` are 0.0 when no cycle ran);
+  "unknown_frames", "object_rotation_deg", "object_dropped"}`` and nothing else
+  (definitions: :class:`deploy.loop.RunResult`; ``loop_ms`` are 0.0 when no cycle
+  ran; the object keys are null without a held object, else the object's rotation
+  about the run's axis ``{"commanded_peak", "peak", "final"}`` and whether it dropped,
+  :func:`deploy.mujoco_hand.object_motion`);
 * ``run_info.json``: the rest (stop message, hand information, timing detail,
   rotation reached, unknown-frame samples, configuration);
 * ``joints.csv``: time, measured and commanded joints (rad), torques (N·m nominal);
@@ -34,6 +37,8 @@ SUMMARY_KEYS: tuple[str, ...] = (
     "missed_cycles",
     "max_tracking_error_rad",
     "unknown_frames",
+    "object_rotation_deg",
+    "object_dropped",
 )
 
 _FINGER_NAMES = {0: "f1_index", 1: "f3_middle", 2: "ring", 3: "f2_thumb"}
@@ -47,8 +52,8 @@ def _stats(ms: np.ndarray) -> dict[str, float]:
     return {"n": int(ms.size), "p50": _pct(ms, 50), "p99": _pct(ms, 99), "max": float(ms.max()) if ms.size else 0.0}
 
 
-def summary_dict(res: RunResult) -> dict[str, Any]:
-    """The ``summary.json`` contract (loop times in ms; 0.0 when no cycle ran)."""
+def summary_dict(res: RunResult, motion: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The ``summary.json`` contract (loop times in ms; 0.0 when no cycle ran; ``motion`` of a held object)."""
     ms = res.loop_s * 1e3
     return {
         "stop_reason": res.stop_reason,
@@ -58,6 +63,8 @@ def summary_dict(res: RunResult) -> dict[str, Any]:
         "missed_cycles": int(res.missed_cycles),
         "max_tracking_error_rad": float(res.max_tracking_error),
         "unknown_frames": int(res.unknown_frames),
+        "object_rotation_deg": None if motion is None else motion["rotation_deg"],
+        "object_dropped": None if motion is None else motion["dropped"],
     }
 
 
@@ -152,12 +159,13 @@ def write_run_dir(
     traffic: list | None = None,
     plot_finger: int = 0,
     extra: dict[str, Any] | None = None,
+    motion: dict[str, Any] | None = None,
 ) -> dict[str, Path]:
     """Write all run files into ``out_dir``; returns their paths by kind."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = {
-        "summary": write_json(out / "summary.json", summary_dict(res)),
+        "summary": write_json(out / "summary.json", summary_dict(res, motion)),
         "info": write_json(out / "run_info.json", _info_dict(res, cfg, extra or {}), default=str),
         "joints": write_text(out / "joints.csv", _joint_csv(res)),
         "plot": _plot(res, plot_finger, out / f"joints_{_FINGER_NAMES[plot_finger]}.png"),

@@ -3,7 +3,8 @@
 Hydra config ``configs/deploy/deploy.yaml`` (its own folder, away from the training
 groups in ``configs/``); ``hydra.run.dir=DIR`` puts the run
 directory where asked.  ``bus=sim`` starts the simulated hand on a virtual bus
-in this process; ``bus=socketcan channel=can0`` or ``bus=pcan`` drive a real
+in this process; ``bus=mujoco`` the MuJoCo hand holding ``sim.object``
+(:mod:`deploy.mujoco_hand`); ``bus=socketcan channel=can0`` or ``bus=pcan`` drive a real
 hand.  Ctrl-C stops safely (zero torque, servo off, bus closed) with stop
 reason ``operator``.  The work is :func:`run_deploy`, callable from tests.
 """
@@ -26,15 +27,21 @@ from deploy.kinematics import PLANNER_FINGERS, HandModel, load_hand_model
 from deploy.loop import KD_DEFAULT, KP_DEFAULT, DeployLoop, LoopConfig
 from deploy.outputs import summary_dict, write_run_dir
 from deploy.planner_file import LoadedPlanner, load_planner
+from deploy.mujoco_hand import MujocoHand, MujocoParams, object_motion, start_grasp
 from deploy.safety import DeployError
 from deploy.sim_hand import DEFAULT_POSE_DEG, SimHand, SimParams
 from deploy.transport import BusConfig, Transport, open_bus
 
-__all__ = ["PLOT_FINGERS", "loop_config", "bus_config", "sim_start_pose", "sim_params", "run_deploy", "main"]
+__all__ = ["BUS_CONTROL", "PLOT_FINGERS", "loop_config", "bus_config", "sim_start_pose", "sim_params", "mujoco_params",
+           "run_deploy", "main"]
 
 log = logging.getLogger("deploy")
 
 PLOT_FINGERS = {"f1": 0, "f3": 1, "ring": 2, "f2": 3}
+#: control values a bus changes when the config leaves them null: the MuJoCo hand holds an object,
+#: which needs a grasp force (a 2 mm squeeze) and time to settle under its weight (0.3 s) first
+BUS_CONTROL: dict[str, dict[str, float]] = {"mujoco": {"squeeze_mm": 2.0, "settle_cycles": 100}}
+_CONTROL_DEFAULTS = {"squeeze_mm": 0.0, "settle_cycles": 10}
 
 
 def _get(cfg: Mapping[str, Any], key: str, default: Any = None) -> Any:
@@ -47,6 +54,8 @@ def loop_config(cfg: Mapping[str, Any]) -> LoopConfig:
     axis = axis_index(str(cfg["axis"]))
     c, s = cfg.get("control", {}) or {}, cfg.get("safety", {}) or {}
     ring = _get(c, "ring_pose_deg")
+    bus = BUS_CONTROL.get(str(cfg.get("bus")), {})
+    by_bus = {k: _get(c, k, bus.get(k, v)) for k, v in _CONTROL_DEFAULTS.items()}
     return LoopConfig(
         axis=axis,
         sense=int(cfg.get("sense", 1)),
@@ -60,7 +69,8 @@ def loop_config(cfg: Mapping[str, Any]) -> LoopConfig:
         gravity_compensation=bool(_get(c, "gravity_compensation", True)),
         reach_tol=float(_get(c, "reach_tol_rad", 0.003)),
         max_cycles_per_step=int(_get(c, "max_cycles_per_step", 20)),
-        settle_cycles=int(_get(c, "settle_cycles", 10)),
+        settle_cycles=int(by_bus["settle_cycles"]),
+        squeeze_m=float(by_bus["squeeze_mm"]) * 1e-3,
         planner_feedback=str(_get(c, "planner_feedback", "predicted")),
         lookahead=bool(_get(c, "lookahead", True)),
         ring_pose_deg=None if ring is None else tuple(float(v) for v in ring),
@@ -89,7 +99,7 @@ def bus_config(cfg: Mapping[str, Any]) -> BusConfig:
         raise ValueError(f"expected bus one of {sorted(presets)}, got {name!r}")
     preset = presets[name]
     channel = _get(cfg, "channel", preset.get("channel"))
-    if name == "sim" and cfg.get("channel") is None:
+    if name in ("sim", "mujoco") and cfg.get("channel") is None:
         channel = f"{channel}-{os.getpid()}-{threading.get_ident()}"  # private to this run
     opts = {k: v for k, v in dict(preset).items() if k not in ("interface", "channel")}
     return BusConfig(
@@ -153,6 +163,38 @@ def sim_params(cfg: Mapping[str, Any], pose_deg: tuple[float, ...] = DEFAULT_POS
     )
 
 
+def mujoco_params(cfg: Mapping[str, Any]) -> tuple[MujocoParams, dict[str, Any]]:
+    """The MuJoCo hand's parameters: ``sim.*`` as for ``bus=sim``, the object and its start grasp.
+
+    The start grasp is the ``sim.grasp``-th one of ``sim.object`` for the run's axis in the data set
+    ``sim.dataset``, or, without a data set, the ``sim.grasp``-th tripod grasp the data set's grasp
+    sampler draws with the project's IK (seed ``sim.seed``).  Returns (params, a description for run_info).
+    """
+    from anfis_torch.hand import AllegroHand
+    from anfis_torch.sim import hand_q16
+
+    s = cfg.get("sim", {}) or {}
+    name = s.get("object", "box")
+    base = sim_params(cfg)
+    extra: dict[str, Any] = {"object": name}
+    pose, centre, rot = base.initial_pose_deg, None, None
+    if name is not None:
+        axis = axis_index(str(cfg["axis"]))
+        grasp, _ = start_grasp(str(name), axis, int(_get(s, "grasp", 0)), s.get("dataset"), int(_get(s, "seed", 0)))
+        pose = tuple(float(v) for v in np.degrees(hand_q16(AllegroHand(), grasp.q)))
+        centre, rot = grasp.centre.tolist(), grasp.rot.tolist()
+        extra.update({"grasp": int(_get(s, "grasp", 0)), "dataset": s.get("dataset"), "sequence": grasp.sequence,
+                      "centre": centre})  # fmt: skip
+    fields = {k: getattr(base, k) for k in SimParams.__dataclass_fields__}
+    fields.update(initial_pose_deg=pose)
+    params = MujocoParams(
+        **fields, object=name, object_centre=centre, object_rot=rot,
+        object_mass_kg=float(_get(s, "object_mass_kg", 0.07)), timestep=float(_get(s, "timestep", 0.001)),
+        contact=dict(_get(s, "contact", {})), release_s=float(_get(s, "release_s", 0.1)),
+    )  # fmt: skip
+    return params, extra
+
+
 def run_deploy(cfg: Mapping[str, Any], out_dir: str | Path, *, install_sigint: bool = True) -> dict[str, Any]:
     """One deploy session from a config mapping; writes the run directory and returns the summary."""
     out = Path(out_dir)
@@ -167,8 +209,12 @@ def run_deploy(cfg: Mapping[str, Any], out_dir: str | Path, *, install_sigint: b
     if plot not in PLOT_FINGERS:
         raise ValueError(f"expected plot_finger one of {sorted(PLOT_FINGERS)}, got {plot!r}")
     sim: SimHand | None = None
+    held: dict[str, Any] | None = None
     if str(cfg["bus"]) == "sim":
         sim = SimHand(open_bus(bcfg), model, sim_params(cfg, sim_start_pose(cfg, model, planner))).start()
+    elif str(cfg["bus"]) == "mujoco":
+        mparams, held = mujoco_params(cfg)
+        sim = MujocoHand(open_bus(bcfg), model, mparams).start()
     try:
         transport = Transport.from_config(bcfg)
     except DeployError:
@@ -198,11 +244,20 @@ def run_deploy(cfg: Mapping[str, Any], out_dir: str | Path, *, install_sigint: b
             "sim": None if sim is None else {"fault": sim.params.fault, "fault_after_s": sim.params.fault_after_s,
                                               "garbage_sent": sim.garbage_sent, "broadcasts": sim.broadcasts},
         }
-        write_run_dir(res, out, lcfg, transport.traffic, PLOT_FINGERS[plot], extra)
+        motion = None
+        if isinstance(sim, MujocoHand) and res.time.size:
+            # loop times start at the first position set after servo on (within one 3 ms period of the
+            # hand's clock); the object's rotation counts from the first planner step
+            t_start = float(res.time[np.argmax(res.stepped)]) if res.stepped.any() else float(res.time[-1])
+            motion = object_motion(sim.object_trace(), lcfg.axis, t_start, float(res.time[-1]), sim.params.drop_distance_m)
+            motion["rotation_deg"] = None if motion["rotation_deg"] is None else {
+                "commanded_peak": lcfg.sense * lcfg.angle_deg, **motion["rotation_deg"]}
+            extra["object"] = {**(held or {}), **motion}
+        write_run_dir(res, out, lcfg, transport.traffic, PLOT_FINGERS[plot], extra, motion)
     finally:
         if previous is not None:
             signal.signal(signal.SIGINT, previous)
-    summary = summary_dict(res)
+    summary = summary_dict(res, motion)
     log.info("deploy: %s after %d cycles, %d planner steps, loop p99 %.3f ms, missed %d; run dir %s",
              summary["stop_reason"], summary["cycles"], summary["planner_steps"], summary["loop_ms"]["p99"],
              summary["missed_cycles"], out)

@@ -15,7 +15,7 @@ from .evaluation import IK_NAMES, PP_NAMES
 from ..io import atomic_write
 
 __all__ = ["save_figure", "plot_mf_banks", "plot_predicted_vs_expected", "plot_trajectories",
-           "plot_joint_trajectories"]
+           "plot_joint_trajectories", "plot_physics_rotation"]
 
 
 def save_figure(fig: Figure, path: Path) -> Figure:
@@ -114,3 +114,36 @@ def plot_trajectories(trajs: Dict[str, dict], path: Path) -> Figure:
 def plot_joint_trajectories(trajs: Dict[str, dict], path: Path) -> Figure:
     """Joints over the closed-loop rollout (like the paper's Figure 17)."""
     return _plot_rollouts(trajs, path, lambda tr, f: tr.joints[0, :, f].numpy(), "joints (rad)", "q{f}{k}")
+
+
+_PLANNER_STYLE = {"anfis": ("C0", "-"), "analytical": ("C1", "--")}
+
+
+def plot_physics_rotation(plans, results, path: Path) -> Figure:
+    """The held object's rotation about the commanded axis against the commanded angle (MuJoCo).
+
+    One panel per axis; every start grasp one line per planner (ANFIS solid, analytical dashed);
+    a cross where the object dropped; the dotted diagonal is a perfect rotation.
+    """
+    fig = Figure(figsize=(13, 4), layout="constrained")
+    axes = fig.subplots(1, 3, squeeze=False)[0]
+    seen: set = set()
+    for plan, res in zip(plans, results):
+        ax = axes[plan.axis]
+        color, style = _PLANNER_STYLE.get(plan.planner, ("C2", ":"))
+        n = res.steps_run + 1
+        label = plan.planner if (plan.axis, plan.planner) not in seen else None
+        seen.add((plan.axis, plan.planner))
+        ax.plot(res.commanded_deg[:n], res.object_deg[:n], style, color=color, lw=1.2, label=label)
+        if res.dropped:
+            ax.plot(res.commanded_deg[n - 1], res.object_deg[n - 1], "x", color=color, ms=8)
+    for a, ax in enumerate(axes):
+        lim = max([1.0] + [float(p.commanded_deg[-1]) for p in plans if p.axis == a])
+        ax.plot([0, lim], [0, lim], "k:", lw=0.8)
+        ax.set_title(f"rotation about {'XYZ'[a]}", fontsize=9)
+        ax.set_xlabel("commanded (deg)", fontsize=8)
+        ax.set_ylabel("object, about the axis (deg)", fontsize=8)
+        ax.tick_params(labelsize=7)
+        ax.legend(fontsize=7)
+    fig.suptitle("held-out object in MuJoCo: object rotation against commanded (x: dropped)")
+    return save_figure(fig, path)

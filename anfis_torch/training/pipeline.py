@@ -16,7 +16,7 @@ import hydra
 import lightning as L
 import numpy as np
 import torch
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 from ..geometry import AXES
 from ..hand import AllegroHand
@@ -25,9 +25,10 @@ from .datamodule import BANK_NAMES, RotationDataModule
 from .evaluation import closed_loop, one_step_errors
 from ..io import write_json
 from .export import export_planner, save_banks
-from .figures import (plot_joint_trajectories, plot_mf_banks, plot_predicted_vs_expected,
+from .figures import (plot_joint_trajectories, plot_mf_banks, plot_physics_rotation, plot_predicted_vs_expected,
                       plot_trajectories)
 from .module import HybridANFISModule
+from .physics import physics_check
 from .report import write_report_md
 
 __all__ = ["run", "build_planner"]
@@ -90,6 +91,12 @@ def run(cfg: DictConfig) -> dict:
     grasps = _grasps_per_axis(dm, int(pcfg.max_grasps))
     amplitude = {a: float(pcfg.amplitude_deg[a]) for a in AXES}
     loop, trajs = closed_loop(planner, hand, analytical, grasps, amplitude, int(pcfg.cycles))
+    # physics: both planners turn the held-out object in MuJoCo (configs/physics)
+    physics, phys_runs = None, None
+    if cfg.get("physics") is not None and bool(cfg.physics.get("enabled", True)):
+        physics, *phys_runs = physics_check(OmegaConf.to_container(cfg.physics, resolve=True), planner, analytical,
+                                            hand, dm.dataset, dm.test_object, progress=True)
+        log.info("physics check of both planners on %s: %.1f s", physics["object"], physics["seconds"]["physics"])
 
     # figures (files, and TensorBoard when a logger is on)
     figs = {
@@ -99,6 +106,8 @@ def run(cfg: DictConfig) -> dict:
         "fingertip_trajectories": plot_trajectories(trajs, fig_dir / "fingertip_trajectories.png"),
         "joint_trajectories": plot_joint_trajectories(trajs, fig_dir / "joint_trajectories.png"),
     }
+    if phys_runs is not None:
+        figs["physics_rotation"] = plot_physics_rotation(*phys_runs, fig_dir / "physics_rotation.png")
     if logger:
         exp = getattr(logger, "experiment", None)
         if exp is not None and hasattr(exp, "add_figure"):
@@ -114,6 +123,7 @@ def run(cfg: DictConfig) -> dict:
                   "n_fit": int(len(dm.train)), "validation": dm.val_source},
         **one_step,
         "closed_loop": loop,
+        **({"physics": physics} if physics is not None else {}),
         "train_seconds": train_seconds,
         "planner": "planner.pt",
         "model": {"n_mfs": int(cfg.model.n_mfs), "mf": str(cfg.model.mf), "order": int(cfg.model.order),

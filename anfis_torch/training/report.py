@@ -7,7 +7,7 @@ from pathlib import Path
 from .evaluation import IK_NAMES, PP_NAMES
 from ..io import write_text
 
-__all__ = ["PAPER_TABLE3", "write_report_md"]
+__all__ = ["PAPER_TABLE3", "physics_md", "write_report_md"]
 
 #: Sheikhsamad et al. 2024, Table 3 as given in our brief: mean MSE of ANFIS-PP (mm^2)
 #: and ANFIS-IK (rad^2) on the held-out object.  Per-output values were not available
@@ -56,4 +56,58 @@ def write_report_md(report: dict, path: Path) -> None:
               "forward/backward cycles while the planner was running (the analytical planner stops "
               "at its first infeasible step).", "",
               "Figures: `figures/`. Planner: `planner.pt` (TorchScript).", ""]
+    if "physics" in report:
+        lines += physics_md(report["physics"])
     write_text(path, "\n".join(lines))
+
+
+def _cell(v, fmt: str = "{:.2f}") -> str:
+    return "-" if v is None else fmt.format(v)
+
+
+def physics_md(ph: dict) -> list[str]:
+    """The ``physics`` block as markdown: one row per axis and planner, then one per grasp."""
+    st = ph["settings"]
+    c = st["contact"]
+    head = ("| commanded ° | object ° | ratio | off-axis ° | translation mm | slip mm | contact lost steps | dropped |",
+            "|---|---|---|---|---|---|---|---|")
+    lines = [
+        f"## Physics: the held-out {ph['object']} in MuJoCo",
+        "",
+        f"Hand from the project URDF, palm orientation {st['gravity']} (gravity in the palm frame), "
+        f"object {st['object_mass_kg'] * 1000:.0f} g; contact condim {c['condim']}, sliding μ {c['sliding']}, "
+        f"torsional {c['torsional']} m, rolling {c['rolling']} m, {c['cone']} cones; squeeze "
+        f"{st['grasp']['squeeze_m'] * 1000:.1f} mm; {st['step_s'] * 1000:.0f} ms per 0.5° step, "
+        f"timestep {st['timestep'] * 1000:.1f} ms. One forward rotation per start grasp, up to 35° X, 18° Y, "
+        "60° Z or where the planner stops (the analytical planner at its first infeasible step; the ANFIS "
+        f"planner has no stop). Physics time {ph['seconds']['physics']:.1f} s for "
+        f"{ph['seconds']['simulated']:.1f} s simulated.",
+        "",
+        "| axis | planner " + head[0],
+        "|---|---" + head[1],
+    ]
+    for axis in ("X", "Y", "Z"):
+        for name, m in ph.get(axis, {}).items():
+            lines.append(
+                f"| {axis} | {name} | {_cell(m['commanded_deg'], '{:.1f}')} | {_cell(m['object_deg'])} | "
+                f"{_cell(m['ratio'])} | {_cell(m['off_axis_deg'])} | {_cell(m['translation_mm'])} | "
+                f"{_cell(m['slip_mm'])} | {_cell(m['contact_lost_steps'], '{:.1f}')} | {m['dropped']}/{m['grasps']} |"
+            )
+    lines += ["", "Means over the start grasps (dropped: how many of them). Object rotation: the twist about "
+              "the commanded axis of the object's quaternion relative to its pose after the grasp settled; "
+              "off-axis: the rest of that rotation; translation: distance of the object centre from where "
+              "the commanded rotation about the settled fingertip centroid puts it; slip: the largest "
+              "finger's integrated tangential relative velocity at its contacts (rolling is not slip); "
+              "contact lost steps: 0.5° steps that ended with a fingertip off the object.", "",
+              "Per grasp:", "", "| axis | planner | sequence " + head[0], "|---|---|---" + head[1]]
+    for axis in ("X", "Y", "Z"):
+        for name, m in ph.get(axis, {}).items():
+            for g in m["per_grasp"]:
+                lines.append(
+                    f"| {axis} | {name} | {g['sequence']} | {_cell(g['commanded_deg'], '{:.1f}')} | "
+                    f"{_cell(g['object_deg'])} | {_cell(g['ratio'])} | {_cell(g['off_axis_deg'])} | "
+                    f"{_cell(g['translation_mm'])} | {_cell(g['slip_mm'])} | {g['contact_lost_steps']} | "
+                    f"{'yes' if g['dropped'] else 'no'} |"
+                )
+    lines += ["", "Figure: `figures/physics_rotation.png`.", ""]
+    return lines

@@ -6,6 +6,7 @@
 #   python -m deploy.run planner=PATH bus=socketcan channel=can0
 #   python -m deploy.run planner=PATH bus=pcan
 #   python -m deploy.run planner=PATH bus=sim sim.fault=silent sim.fault_after_s=0.5
+#   python -m deploy.run planner=PATH bus=mujoco sim.object=box axis=z angle=20   # MuJoCo hand holding an object
 # Angles in degrees where the key says _deg or for axis/angle/step, else radians.
 
 planner: ???            # the exported planner.pt (TorchScript), loaded alone
@@ -15,12 +16,13 @@ angle: 30.0             # desired rotation, degrees; a cycle turns +angle and ba
 step: 0.5               # planner step, degrees (the planner's own step)
 cycles: 5               # number of out-and-back cycles
 
-bus: sim                # a preset below: sim | socketcan | pcan | virtual | udp_multicast
+bus: sim                # a preset below: sim | mujoco | socketcan | pcan | virtual | udp_multicast
 channel: null           # overrides the preset's channel (e.g. can0, PCAN_USBBUS1)
 bitrate: 1000000        # Allegro V4: 1 Mbit/s (socketcan: set with ip link, not here)
 device_id: 0            # the two low id bits of the hand (driver default 0)
 buses:
   sim: {interface: virtual, channel: allegro-sim}          # simulated hand in this process
+  mujoco: {interface: virtual, channel: allegro-mujoco}    # MuJoCo hand holding sim.object, in this process
   socketcan: {interface: socketcan, channel: can0}
   pcan: {interface: pcan, channel: PCAN_USBBUS1}
   virtual: {interface: virtual, channel: allegro}
@@ -36,7 +38,8 @@ control:
   gravity: [0.0, 0.0, -9.81]  # m/s^2 in the palm frame (palm upright, fingers up)
   reach_tol_rad: 0.003        # planner advances when every planner joint is this close
   max_cycles_per_step: 20     # ... or after this many cycles
-  settle_cycles: 10           # hold the start pose this many cycles first
+  settle_cycles: null         # hold the start pose this many cycles first; null: 10, on bus=mujoco 100 (the object settles under its weight)
+  squeeze_mm: null            # grasp force: PD targets this far toward the fingertip centroid; null: 0, on bus=mujoco 2
   planner_feedback: predicted # predicted: P_k+1 fed back; measured: FK of the joints each step
   lookahead: true             # compute the next step after the torque frames went out
   ring_pose_deg: null         # null: hold the ring where it starts; else 4 angles
@@ -57,7 +60,7 @@ safety:
   tracking_growing_steps: 8       # error growing this many planner steps in a row ...
   tracking_min_error_rad: 0.03    # ... while above this: stop (tracking)
 
-sim:                    # only for bus=sim
+sim:                    # only for bus=sim and bus=mujoco
   fault: null           # null | silent | garbage | frozen_joint | latency
   fault_after_s: 1.0    # seconds after servo on
   latency_ms: 20.0
@@ -71,6 +74,14 @@ sim:                    # only for bus=sim
   noise_counts: 0.0
   seed: 0
   rt_priority: null     # SCHED_FIFO for the simulated hand's thread
+  # bus=mujoco only (deploy/mujoco_hand.py); the start grasp replaces sim.start
+  object: box           # sphere | cylinder | box | egg | null (the hand alone)
+  grasp: 0              # which start grasp: of sim.dataset for the run's axis, else of the grasp sampler (seed sim.seed)
+  dataset: null         # a data set file (.npz) to take the start grasp from
+  object_mass_kg: 0.07
+  timestep: 0.001       # s; the hand steps to the wall clock
+  release_s: 0.1        # the object is weightless this long after servo on (supported while the fingers close)
+  contact: {}           # anfis_torch.sim.ContactSettings overrides, e.g. {sliding: 0.7}
 
 plot_finger: f1         # f1 index | f2 thumb | f3 middle | ring
 

@@ -20,3 +20,7 @@ def test_default_run_meets_goals(tmp_path):
         assert m["rotation_error_deg"] <= 1.0, (axis, m)
         assert m["grasp_distortion_mm"] <= 1.0, (axis, m)
         assert m["limit_violations"] == 0, (axis, m)
+    # the physics check of both planners on the held-out object stays within its 30 s
+    ph = report["physics"]
+    assert all(ph[a][p]["grasps"] == 5 for a in "XYZ" for p in ("anfis", "analytical"))
+    assert ph["seconds"]["planning"] + ph["seconds"]["physics"] < 30.0, ph["seconds"]

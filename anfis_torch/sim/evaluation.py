@@ -1,0 +1,120 @@
+"""Physics evaluation of planners: many planned rotations from data-set start grasps, summarised.
+
+A planner hands over :class:`PlannedRotation` s (its joint trajectory from one
+start grasp about one axis, made kinematically); :func:`run_plans` settles
+each start grasp once and executes every planner's rotation from that same
+settled state; :func:`summarize` gives the report's numbers per axis and
+planner (means over the grasps, and every grasp's own values).
+
+Shapes: T commanded steps, F fingers, J joints.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from collections import defaultdict
+from dataclasses import dataclass
+from typing import Iterable, Sequence
+
+import numpy as np
+
+from ..data.dataset import Dataset
+from ..data.objects import DEFAULT_OBJECTS, ObjectSpec
+from .grasp import StartGrasp
+from .rollout import PhysicsRollout, RotationResult
+from .settings import ContactSettings
+
+__all__ = ["AXIS_NAMES", "PlannedRotation", "dataset_object", "run_plans", "summarize"]
+
+AXIS_NAMES: tuple[str, ...] = ("X", "Y", "Z")
+_MEAN_KEYS = ("commanded_deg", "object_deg", "ratio", "off_axis_deg", "translation_mm", "slip_mm", "contact_lost_steps")
+
+
+@dataclass(frozen=True)
+class PlannedRotation:
+    """One planner's rotation from one data-set start grasp.
+
+    Attributes:
+        planner: its name (e.g. ``anfis``, ``analytical``); axis: 0, 1, 2; sequence: data-set sequence
+        of the start grasp; joints: (T+1, F, J), row 0 the start grasp; commanded_deg: (T+1,).
+    """
+
+    planner: str
+    axis: int
+    sequence: int
+    joints: np.ndarray
+    commanded_deg: np.ndarray
+
+
+def dataset_object(dataset: Dataset, obj: str | int) -> ObjectSpec:
+    """The object a data set used (its metadata), else the default object of that name."""
+    name = dataset.object_names[dataset.object_id(obj)]
+    for spec in dataset.metadata.get("settings", {}).get("objects", []):
+        if spec.get("name") == name:
+            return ObjectSpec(spec["name"], spec["shape"], tuple(spec["size"]), tuple(spec["centre"]), tuple(spec["rpy"]))
+    for spec in DEFAULT_OBJECTS:
+        if spec.name == name:
+            return spec
+    raise KeyError(f"expected the object {name!r} in the data set's metadata or among the defaults, found neither")
+
+
+def run_plans(
+    sim: PhysicsRollout,
+    dataset: Dataset,
+    plans: Sequence[PlannedRotation],
+    contact: ContactSettings | None = None,
+    progress: bool = False,
+) -> list[RotationResult]:
+    """Execute every plan (in order); plans sharing a start grasp start from one settled state.
+
+    Args:
+        sim: the physics of the plans' object; dataset: supplies the start grasps; plans: the rotations;
+        contact: contact settings for all of them (default the simulator's); progress: a tqdm bar on a tty.
+
+    Returns:
+        One RotationResult per plan.
+    """
+    from tqdm.auto import tqdm
+
+    by_seq: dict[int, list[int]] = defaultdict(list)
+    for i, p in enumerate(plans):
+        by_seq[p.sequence].append(i)
+    out: list[RotationResult | None] = [None] * len(plans)
+    bar = tqdm(total=len(plans), desc="physics", disable=not (progress and sys.stderr.isatty()), leave=False)
+    for seq, idx in by_seq.items():
+        settled = sim.settle(StartGrasp.from_dataset(dataset, seq), contact)
+        for i in idx:
+            p = plans[i]
+            out[i] = sim.rotate(settled, p.joints, p.commanded_deg, p.axis)
+            bar.update(1)
+    bar.close()
+    return out  # type: ignore[return-value]
+
+
+def _json_number(v: float) -> float | None:
+    return None if not math.isfinite(v) else float(v)
+
+
+def summarize(plans: Iterable[PlannedRotation], results: Iterable[RotationResult]) -> dict:
+    """Per axis (``X``, ``Y``, ``Z``) and planner: means over the grasps, counts, and each grasp's values.
+
+    ``dropped`` counts the grasps that dropped the object; ``ratio`` is the mean of the grasps'
+    ``object_deg / commanded_deg`` (grasps that did not move are left out, ``None`` if none moved).
+    """
+    groups: dict[tuple[int, str], list[dict]] = defaultdict(list)
+    for p, r in zip(plans, results):
+        m = r.metrics()
+        m["sequence"] = int(p.sequence)
+        groups[(p.axis, p.planner)].append(m)
+    out: dict = {}
+    for (axis, planner), rows in sorted(groups.items()):
+        agg: dict = {}
+        for k in _MEAN_KEYS:
+            vals = [r[k] for r in rows if r[k] is not None and math.isfinite(r[k])]
+            agg[k] = _json_number(float(np.mean(vals))) if vals else None
+        agg["dropped"] = int(sum(r["dropped"] for r in rows))
+        agg["grasps"] = len(rows)
+        agg["per_grasp"] = [{k: (_json_number(v) if isinstance(v, float) else v) for k, v in r.items()} for r in rows]
+        out.setdefault(AXIS_NAMES[axis], {})[planner] = agg
+    return out

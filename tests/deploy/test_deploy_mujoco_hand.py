@@ -1,0 +1,154 @@
+"""The MuJoCo hand node (bus=mujoco): V4 node behaviour of the simulated hand, physics, and a full deploy run."""
+
+from __future__ import annotations
+
+import json
+
+import can
+import numpy as np
+import pytest
+
+from deploy import protocol
+from deploy.grasp_force import squeeze_offset
+from deploy.kinematics import HandModel
+from deploy.mujoco_hand import MujocoHand, MujocoParams, object_motion, start_grasp
+from deploy.outputs import SUMMARY_KEYS
+from deploy_testing import private_channel
+
+KP = np.full(16, 4000.0)
+
+
+def _mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    import mujoco
+
+    out = np.zeros(4)
+    mujoco.mju_mulQuat(out, a, b)
+    return out
+KD = np.array((150.0, 200.0, 150.0, 150.0) * 3 + (300.0, 200.0, 200.0, 150.0))
+
+
+@pytest.fixture(scope="module")
+def box_grasp():
+    from anfis_torch.hand import AllegroHand
+    from anfis_torch.sim import hand_q16
+
+    grasp, spec = start_grasp("box", axis=0, index=0)
+    return grasp, hand_q16(AllegroHand(), grasp.q)
+
+
+def _hand(model: HandModel, box_grasp, **kw) -> MujocoHand:
+    grasp, q16 = box_grasp
+    p = MujocoParams(initial_pose_deg=tuple(np.degrees(q16)), object="box", object_centre=grasp.centre.tolist(),
+                     object_rot=grasp.rot.tolist(), record=False, **kw)  # fmt: skip
+    return MujocoHand(can.Bus(interface="virtual", channel=private_channel("mj")), model, p)
+
+
+def _drive(hand: MujocoHand, model: HandModel, q_goal: np.ndarray, squeeze: np.ndarray, seconds: float) -> None:
+    """The deploy loop's control law (joint PD + gravity compensation at 3 ms), synchronously."""
+    g = np.asarray(hand.params.gravity, float)
+    lim = np.asarray(protocol.PWM_LIMIT_PER_JOINT) / protocol.TORQUE_COUNTS_V4
+    q_prev, t = hand.scene.hand_q(), float(hand._t_phys)
+    for _ in range(int(round(seconds / 0.003))):
+        q = hand.scene.hand_q()
+        tau = (KP * (q_goal + squeeze - q) - KD * (q - q_prev) / 0.003) / protocol.TORQUE_COUNTS_V4
+        q_prev = q
+        hand.duty = np.clip(tau + model.gravity_torques(q, g), -lim, lim) * protocol.TORQUE_COUNTS_V4
+        t += 0.003
+        hand._advance(t)
+
+
+def test_world_waits_for_servo_on_then_the_deploy_squeeze_holds_the_object(model, box_grasp):
+    """Before servo on nothing moves; with the loop's PD and its 2 mm squeeze toward the fingertip
+    centroid the box stays in the hand for 1 s under gravity (fingers up), all three tips on it."""
+    grasp, q16 = box_grasp
+    hand = _hand(model, box_grasp)
+    try:
+        hand._advance(0.0)
+        hand._advance(0.5)  # servo off: the world waits
+        centre0, _ = hand.scene.object_pose()
+        assert np.array_equal(centre0, grasp.centre) and np.array_equal(hand.scene.hand_q(), q16)
+        hand.servo_on, hand.servo_on_since = True, 0.5
+        squeeze = squeeze_offset(model, q16, model.fingertips(q16), 0.002)
+        _drive(hand, model, q16, squeeze, 1.0)
+        centre, _ = hand.scene.object_pose()
+        import mujoco
+
+        from anfis_torch.sim import finger_contacts
+
+        mujoco.mj_forward(hand.scene.model, hand.scene.data)
+        assert np.linalg.norm(centre - grasp.centre) < 0.004 and finger_contacts(hand.scene).all()
+        assert np.abs(hand.scene.hand_qd()).max() < 0.05  # fingers still
+    finally:
+        hand.transport.close()
+
+
+def test_frozen_joint_fault_holds_the_joint(model, box_grasp):
+    hand = _hand(model, box_grasp, fault="frozen_joint", fault_after_s=0.0, frozen_joint=1)
+    try:
+        hand._advance(0.0)
+        hand.servo_on, hand.servo_on_since = True, 0.0
+        hand.duty[:] = 0.0
+        hand.duty[1] = 300.0  # pushes joint 1
+        hand.duty[2] = 300.0
+        q0 = hand.scene.hand_q()
+        hand._advance(0.2)
+        q = hand.scene.hand_q()
+        assert q[1] == q0[1] and abs(q[2] - q0[2]) > 0.01
+    finally:
+        hand.transport.close()
+
+
+def test_object_motion_from_a_trace():
+    from deploy.mujoco_hand import ObjectTrace
+
+    t = np.linspace(0, 1, 11)
+    ang = np.radians(np.where(t < 0.2, 0.0, (t - 0.2) * 25))  # turns about z after 0.2 s, 20 deg at 1 s
+    quat = np.stack([np.cos(ang / 2), 0 * ang, 0 * ang, np.sin(ang / 2)], 1)
+    start = np.array([np.cos(0.3), np.sin(0.3), 0, 0])  # any start orientation
+    quat = np.stack([_mul(qi, start) for qi in quat])
+    centre = np.zeros((11, 3))
+    tr = ObjectTrace(t, centre, quat, centre.copy(), np.full(11, 3))
+    m = object_motion(tr, axis=2, t_start=0.2, t_end=1.0)
+    assert m["rotation_deg"]["final"] == pytest.approx(20.0) and m["rotation_deg"]["peak"] == pytest.approx(20.0)
+    assert m["off_axis_deg_max"] == pytest.approx(0.0, abs=1e-5) and m["dropped"] is False
+    fell = ObjectTrace(t, centre + np.array([0, 0, -0.05]) * (t[:, None] > 0.5), quat, centre.copy(), np.full(11, 3))
+    assert object_motion(fell, 2, 0.2, 1.0)["dropped"] is True
+    assert object_motion(None, 2, 0.0, 1.0)["dropped"] is None
+
+
+def test_bus_mujoco_run_completes_and_ends_with_zero_torque_then_servo_off(model, box_grasp, tmp_path):
+    """``python -m deploy.run bus=mujoco``: the loop drives the MuJoCo hand holding the box, completes,
+    and the last frames it sends are zero torque on all four fingers, then servo off.
+
+    The hand runs on the wall clock: on a loaded machine the loop misses cycles, the fingers get
+    late torques and may lose the object, so the watchdog and the tracking and limit stops are
+    widened here (a lost object is reported in the summary, not a failure of this test)."""
+    from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
+
+    from deploy.run import run_deploy
+    from deploy.standin_planner import save_standin_planner
+
+    _, q16 = box_grasp
+    planner = save_standin_planner(tmp_path / "standin_box.pt", model=model, q0=q16, max_deg=4.0)
+    from test_deploy_run import CONFIG_DIR
+
+    with initialize_config_dir(version_base="1.3", config_dir=str(CONFIG_DIR)):
+        cfg = compose(config_name="deploy", overrides=[f"planner={planner}", "bus=mujoco", "sim.object=box", "axis=x",
+                                                       "angle=2", "cycles=1", "safety.watchdog_cycles=100",
+                                                       "safety.tracking_max_error_rad=2.0",
+                                                       "safety.measured_limit_margin_rad=0.5"])  # fmt: skip
+    c = OmegaConf.to_container(cfg, resolve=False)
+    c.pop("hydra", None)
+    summary = run_deploy(c, tmp_path / "run", install_sigint=False)
+    assert summary["stop_reason"] == "completed", summary
+    assert tuple(summary) == SUMMARY_KEYS and summary["planner_steps"] == 8
+    assert isinstance(summary["object_dropped"], bool)
+    rot = summary["object_rotation_deg"]
+    assert set(rot) == {"commanded_peak", "peak", "final"} and rot["commanded_peak"] == 2.0
+    assert json.loads((tmp_path / "run" / "summary.json").read_text()) == summary
+    info = json.loads((tmp_path / "run" / "run_info.json").read_text())
+    assert info["object"]["object"] == "box" and info["bus"]["preset"] == "mujoco"
+    sent = [m for m in can.ASCReader(str(tmp_path / "run" / "can.asc")) if not m.is_rx]
+    last = [protocol.decode(m) for m in sent[-5:]]
+    assert last == [protocol.TorqueCommand(f, (0, 0, 0, 0)) for f in range(4)] + [protocol.SystemOff()]

@@ -1,0 +1,82 @@
+"""Executing planned rotations on the hand holding the object: the analytical planner turns each object the commanded way."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from anfis_torch.data.objects import DEFAULT_OBJECTS
+from anfis_torch.planning import AnalyticalPlanner
+from anfis_torch.sim import ContactSettings, PhysicsRollout, PlannedRotation, StartGrasp, run_plans, summarize
+
+
+def _plans(dataset, hand, oid: int, axis: int, sense: int, steps: int) -> list[PlannedRotation]:
+    seqs = np.nonzero((dataset.seq_object == oid) & (dataset.seq_axis == axis))[0]
+    roll = AnalyticalPlanner(hand).rollout(torch.as_tensor(dataset.seq_p0[seqs]), torch.as_tensor(dataset.seq_q0[seqs]),
+                                           axis, sense, max_steps=steps)  # fmt: skip
+    out = []
+    for b, seq in enumerate(seqs):
+        k = int(roll.n_steps[b])
+        if k >= 4:  # the planner itself refuses some grasps early
+            out.append(PlannedRotation("analytical", axis, int(seq), roll.q[b, : k + 1].numpy(), sense * 0.5 * np.arange(k + 1)))
+    return out
+
+
+@pytest.mark.parametrize("oid", range(4), ids=[s.name for s in DEFAULT_OBJECTS])
+def test_analytical_planner_turns_each_object_in_the_commanded_sense(dataset, hand, oid):
+    """Every axis and sense, the object's start grasps, up to 10 deg commanded.
+
+    Every grasp that keeps the object turns it the commanded way, and the median over the grasps
+    too; about X and Y every grasp turns it by at least half the commanded angle (it over-turns:
+    the tips roll). Drops are the report's to count: the cylinder falls from one grasp about Z+
+    (turned the wrong way first) and from one about Y- (at the end).
+    """
+    sim = PhysicsRollout(DEFAULT_OBJECTS[oid], hand=hand)
+    bad = []
+    for axis in range(3):
+        for sense in (1, -1):
+            plans = _plans(dataset, hand, oid, axis, sense, steps=20)
+            assert len(plans) >= 3
+            res = run_plans(sim, dataset, plans)
+            turned = np.array([sense * r.metrics()["object_deg"] for r in res])  # in the commanded sense
+            commanded = np.array([abs(r.metrics()["commanded_deg"]) for r in res])
+            kept = np.array([not r.dropped for r in res])
+            assert kept.sum() >= len(res) - 1, ("XYZ"[axis], sense)
+            if (np.median(turned) <= 0 or (turned[kept] <= 0).any()
+                    or (axis < 2 and (turned < 0.5 * commanded).any())):  # fmt: skip
+                bad.append(("XYZ"[axis], sense, turned.round(2).tolist()))
+    assert bad == []
+
+
+def test_rotation_api_is_deterministic_reuses_settled_grasps_and_takes_contact_per_call(dataset, hand):
+    oid, axis = 2, 0
+    sim = PhysicsRollout(DEFAULT_OBJECTS[oid], hand=hand)
+    plan = _plans(dataset, hand, oid, axis, 1, steps=8)[0]
+    grasp = StartGrasp.from_dataset(dataset, plan.sequence)
+    a = sim.rotate(grasp, plan.joints, plan.commanded_deg, axis)
+    b = sim.rotate(grasp, torch.as_tensor(plan.joints), torch.as_tensor(plan.commanded_deg), axis)
+    assert a.metrics() == b.metrics() and np.array_equal(a.object_deg, b.object_deg)
+    settled = sim.settle(grasp)
+    c = sim.rotate(settled, plan.joints, plan.commanded_deg, axis)
+    d = sim.rotate(settled, plan.joints, plan.commanded_deg, axis)  # restored, not continued
+    assert c.metrics() == a.metrics() == d.metrics()
+    slippery = sim.rotate(grasp, plan.joints, plan.commanded_deg, axis, contact=ContactSettings(sliding=0.3))
+    assert slippery.contact.sliding == 0.3 and slippery.metrics() != a.metrics()
+    assert sim.scene.model.geom_friction[sim.scene.object_geom, 0] == 0.3
+    with pytest.raises(ValueError, match="contact settings the grasp settled with"):
+        sim.rotate(settled, plan.joints, plan.commanded_deg, axis, contact=ContactSettings(sliding=0.3))
+    with pytest.raises(ValueError, match="expected joints"):
+        sim.rotate(grasp, plan.joints[:, :2], plan.commanded_deg, axis)
+    with pytest.raises(ValueError, match="expected axis"):
+        sim.rotate(grasp, plan.joints, plan.commanded_deg, 3)
+    # no commanded step: nothing moves, the ratio is undefined
+    still = sim.rotate(grasp, plan.joints[:1], plan.commanded_deg[:1], axis)
+    m = still.metrics()
+    assert m["steps"] == 0 and math.isnan(m["ratio"]) and not m["dropped"]
+    # the report's summary: means over grasps (undefined ratios left out), per-grasp rows, JSON numbers only
+    row = summarize([plan, plan], [a, still])["X"]["analytical"]
+    assert row["grasps"] == 2 and row["dropped"] == 0 and row["ratio"] == pytest.approx(a.metrics()["ratio"])
+    assert row["per_grasp"][1]["ratio"] is None
