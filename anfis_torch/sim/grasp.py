@@ -89,7 +89,7 @@ def contact_normals(scene: HandObjectScene) -> tuple[np.ndarray, np.ndarray]:
 
 #: IK of the squeeze, converged tightly; its null-space pull aims at the joints being squeezed (not the
 #: hand's rest posture), so they move only as far as the tip must.
-SQUEEZE_IK = IKSettings(tol=1e-6, step_tol=1e-9, max_iters=30)
+SQUEEZE_IK = IKSettings(tol=1e-6, step_tol=1e-6, max_iters=12)
 
 
 def squeeze_joints(hand: AllegroHand, q: np.ndarray, normals: np.ndarray, depth: float) -> np.ndarray:
