@@ -49,11 +49,14 @@ class SugenoConsequent(nn.Module):
         xa = regressors(xt, self.order)  # (S, P, B)
         return (wbar.unsqueeze(2) * xa.unsqueeze(1)).flatten(1, 2)  # (S, R * P, B)
 
+    def rule_outputs(self, xt: Tensor) -> Tensor:
+        """Every rule's output ``f_r = theta_r . [x, 1]``: ``xt (S, D, B) -> (S, R, B)``
+        (zero order: ``(S, R, 1)``, to broadcast over ``B``)."""
+        if self.order == 0:
+            return self.theta  # (S, R, 1)
+        d = xt.size(1)
+        return torch.baddbmm(self.theta[:, :, d:], self.theta[:, :, :d], xt)  # (S, R, B)
+
     def forward(self, wbar: Tensor, xt: Tensor) -> Tensor:
         """``wbar (S, R, B), xt (S, D, B) -> y (S, B)``."""
-        if self.order == 0:
-            f = self.theta  # (S, R, 1), broadcast over B
-        else:
-            d = xt.size(1)
-            f = torch.baddbmm(self.theta[:, :, d:], self.theta[:, :, :d], xt)  # (S, R, B)
-        return (wbar * f).sum(1)
+        return (wbar * self.rule_outputs(xt)).sum(1)

@@ -12,6 +12,10 @@ One epoch, for all ``S`` systems at once:
    parameters from its own best epoch;
 4. premise step (:mod:`anfis_torch.premise`), then MF validity is restored.
 
+Steps 1 and 2 run on the training kernel of :mod:`anfis_torch.fused` where the
+bank has one (gbell or gauss MFs: closed-form premise gradients, cache-sized
+chunks, no autograd graph), and through autograd otherwise (tri, trap).
+
 :class:`HybridLearner` holds those steps as methods so the Lightning module
 drives exactly the same code; :func:`fit_hybrid` is the plain loop.
 """
@@ -29,9 +33,11 @@ import torch
 from torch import Tensor
 
 from .checks import check_inputs, check_targets
+from .fused import FusedEpoch, supports_fused
 from .lse import GramAccumulator, LinearSolver, make_solver
 from .model import ANFIS
 from .premise import PremiseOptimizer, make_premise_optimizer
+from .threads import intra_op_threads, training_threads
 
 __all__ = ["History", "HybridLearner", "fit_hybrid", "iterate_batches"]
 
@@ -120,7 +126,10 @@ class HybridLearner:
     @torch.no_grad()
     def accumulate(self, gram: GramAccumulator, x: Tensor, y: Tensor) -> None:
         """Add one mini-batch ``x (B, D) | (B, S, D)``, ``y (B, S)`` to the Gram sums."""
-        gram.add(self.model.design_matrix_t(x), y)
+        if supports_fused(self.model):
+            FusedEpoch(self.model, x, y, keep=False).gram(into=gram)
+        else:
+            gram.add(self.model.design_matrix_t(x), y)
 
     @torch.no_grad()
     def solve(self, gram: GramAccumulator) -> None:
@@ -136,8 +145,16 @@ class HybridLearner:
         gram.all_reduce_()
         self.solve(gram)
 
+    def kernel_epoch(self, kernel: FusedEpoch) -> Tensor:
+        """Steps 1 and 2 on the training kernel: Gram sums, solve, then the SSE ``(S,)``
+        after the least squares, with its premise gradient added to ``p.grad``."""
+        gram = kernel.gram()
+        gram.all_reduce_()
+        self.solve(gram)
+        return kernel.backward()
+
     def fused_epoch(self, batches: Iterable[Batch]) -> Tensor:
-        """Steps 1 and 2 with one forward pass: the firing strengths do not depend
+        """Steps 1 and 2 through autograd with one forward pass: the firing strengths do not depend
         on the consequents, so they are computed once (with their graph), feed the
         Gram sums, and after the solve carry the output gradient back to the
         premises.  Returns the training SSE ``(S,)`` after the least squares.
@@ -170,7 +187,10 @@ class HybridLearner:
             p.grad = None
 
     def backward_batch(self, x: Tensor, y: Tensor) -> Tensor:
-        """Accumulate ``d SSE / d premises`` for a mini-batch; returns its SSE ``(S,)``."""
+        """Accumulate ``d SSE / d premises`` for a mini-batch; returns its SSE ``(S,)``
+        (float64 on the training kernel, the model dtype through autograd)."""
+        if supports_fused(self.model):
+            return FusedEpoch(self.model, x, y, keep=False).backward()
         err = self.model(x) - y  # (B, S)
         sse = (err * err).sum(0)  # (S,)
         sse.sum().backward()  # systems are independent: each gets its own gradient
@@ -271,7 +291,7 @@ def fit_hybrid(
     scaled: Optional[bool] = None,
     x_val=None,
     y_val=None,
-    batch_size: Optional[int] = 1024,
+    batch_size: Optional[int] | str = "auto",
     fused_limit: int = 50_000_000,
     solver: str | LinearSolver = "cholesky",
     ridge: float = 1e-10,
@@ -279,6 +299,8 @@ def fit_hybrid(
     error_goal: float = 0.0,
     init: bool = True,
     progress: Optional[bool] = None,
+    kernel: Optional[bool] = None,
+    threads: Optional[int] = None,
 ) -> History:
     """Train ``model`` in place by the hybrid rule and return its :class:`History`.
 
@@ -294,11 +316,13 @@ def fit_hybrid(
         x_val, y_val: optional validation (MATLAB checking) data, same layout.
         batch_size: chunk size for streaming the Gram sums and the gradient (the
             result equals the full-batch one: the premise step uses the gradient
-            summed over all chunks); ``None`` = all at once.  Chunks of about 1000
-            samples keep the working set in cache and run fastest on CPU.
-        fused_limit: when ``N * S * R`` is at most this, one forward pass per epoch
-            serves both the least squares and the gradient (the graph of all data
-            is held in memory); above it, two streamed passes.
+            summed over all chunks); ``"auto"`` (default) = chunks that stay in the
+            CPU cache (:func:`anfis_torch.fused.default_chunk_size`, 1024 samples
+            without the training kernel); ``None`` = all at once.
+        fused_limit: when ``N * S * R`` is at most this, what the least squares
+            computed is kept for the gradient pass (the training kernel's strengths
+            and gradient pieces, or the autograd graph); above it, the gradient pass
+            recomputes them chunk by chunk.
         solver: ``"cholesky"``, ``"eigh"``, ``"pooled"`` (ridge toward the pooled linear
             model) or a :class:`LinearSolver`.
         ridge: relative ridge for the built-in solvers.
@@ -307,7 +331,23 @@ def fit_hybrid(
         error_goal: stop once every system's training RMSE is at or below it.
         init: run MATLAB ``genfis`` grid initialisation on ``x`` first.
         progress: show a progress bar (default: when stderr is a terminal).
+        kernel: run steps 1-2 on the training kernel of :mod:`anfis_torch.fused`
+            (default ``None``: where the bank has one, i.e. gbell or gauss MFs);
+            ``False`` uses autograd (the reference the kernel is tested against).
+        threads: torch intra-op threads during the fit (restored after); ``None``:
+            :func:`anfis_torch.threads.training_threads` (the process setting, or 1
+            thread where OpenMP spin-waits, which stalls on a shared machine).
     """
+    with intra_op_threads(training_threads(threads)):
+        return _fit_hybrid(model, x, y, epochs=epochs, optimizer=optimizer, lr=lr, scaled=scaled,
+                           x_val=x_val, y_val=y_val, batch_size=batch_size, fused_limit=fused_limit,
+                           solver=solver, ridge=ridge, restore=restore, error_goal=error_goal, init=init,
+                           progress=progress, kernel=kernel)
+
+
+def _fit_hybrid(model: ANFIS, x, y, *, epochs, optimizer, lr, scaled, x_val, y_val, batch_size,
+                fused_limit, solver, ridge, restore, error_goal, init, progress, kernel) -> History:
+    """:func:`fit_hybrid` under its thread setting."""
     p0 = model.consequent.theta
     x = check_inputs(x, model, "x", dtype=p0.dtype, device=p0.device)
     y = check_targets(y, x.shape[0], model.n_systems, "y", dtype=p0.dtype, device=p0.device)
@@ -339,15 +379,29 @@ def fit_hybrid(
     solver = make_solver(solver, ridge, model.consequent.n_params) if isinstance(solver, str) else solver
     learner = HybridLearner(model, optimizer, solver, restore=restore)
 
+    if batch_size is not None and not isinstance(batch_size, int) and batch_size != "auto":
+        raise ValueError(f"expected batch_size an int, None or 'auto', got {batch_size!r}")
+    chunk = 1024 if batch_size == "auto" else batch_size
+
     def batches() -> Iterator[Batch]:
-        return iterate_batches(x, y, batch_size)
+        return iterate_batches(x, y, chunk)
 
     bar = _progress(epochs, progress)
     start = time.perf_counter()
     fused = x.shape[0] * model.n_systems * model.n_rules <= fused_limit
+    use_kernel = supports_fused(model) if kernel is None else bool(kernel)
+    if use_kernel and not supports_fused(model):
+        raise ValueError(f"expected kernel=None or False for mf={model.mf_type!r}: only gbell and gauss "
+                         "MFs on a grid have the training kernel")
+    kernel = None
+    if use_kernel:
+        kernel = FusedEpoch(model, x, y, chunk_size=None if batch_size == "auto" else
+                            (x.shape[0] if batch_size is None else batch_size), keep=fused)
     for _ in range(epochs):
         learner.zero_grad()
-        if fused:
+        if kernel is not None:
+            sse = learner.kernel_epoch(kernel)
+        elif fused:
             sse = learner.fused_epoch(batches())
         else:
             learner.solve_consequents(batches())
@@ -357,7 +411,7 @@ def fit_hybrid(
         train_rmse = (sse / x.shape[0]).sqrt()
         val_rmse = None
         if has_val:
-            vsse, nv = learner.sse(iterate_batches(x_val, y_val, batch_size))
+            vsse, nv = learner.sse(iterate_batches(x_val, y_val, chunk))
             val_rmse = (vsse / nv).sqrt()
         learner.record(train_rmse, val_rmse)
         if bar is not None:

@@ -1,12 +1,14 @@
 """Least squares for the consequents: streamed Gram sums and swappable solvers.
 
 For fixed premises the output of system ``s`` is linear in its consequents,
-``y = A_s theta_s``; the model hands the design matrix over transposed and
-batch-innermost, ``At: (S, R*P, B)``.  :class:`GramAccumulator`
-sums ``A^T A (S, RP, RP)``, ``A^T y (S, RP)`` and ``y^T y (S,)`` over any number of
-mini-batches (in float64 whatever the model dtype), so data of any size streams
-through and distributed ranks can all-reduce the sums; a solver then returns the
-ridge solution ``(A^T A + lambda I)^-1 A^T y`` per system.
+``y = A_s theta_s``.  :class:`GramAccumulator` sums ``A^T A (S, RP, RP)``,
+``A^T y (S, RP)`` and ``y^T y (S,)`` over any number of mini-batches (held in
+float64 whatever the model dtype), so data of any size streams through and
+distributed ranks can all-reduce the sums; a solver then returns the ridge
+solution ``(A^T A + lambda I)^-1 A^T y`` per system.  Rows come either as the
+model's transposed design matrix ``At: (S, R*P, B)`` (:meth:`GramAccumulator.add`)
+or as sums already formed chunk by chunk by the training kernel
+(:meth:`GramAccumulator.add_sums`, see :mod:`anfis_torch.fused`).
 """
 
 from __future__ import annotations
@@ -43,6 +45,18 @@ class GramAccumulator:
         self.aty.add_(torch.bmm(at, yt).squeeze(-1))  # (S, RP)
         self.yty.add_((yt * yt).sum((1, 2)))
         self.count += at.shape[2]
+
+    def add_sums(self, ata: Tensor, aty: Tensor, yty: Tensor, count: int) -> None:
+        """Add sums formed elsewhere: ``ata (S, RP, RP)``, ``aty (S, RP)``, ``yty (S,)``
+        over ``count`` rows (any floating dtype; added in the accumulator's)."""
+        s, k = self.aty.shape
+        if ata.shape != (s, k, k) or aty.shape != (s, k) or yty.shape != (s,):
+            raise ValueError(f"expected sums of shapes ({s}, {k}, {k}), ({s}, {k}), ({s},), got "
+                             f"{tuple(ata.shape)}, {tuple(aty.shape)}, {tuple(yty.shape)}")
+        self.ata.add_(ata)
+        self.aty.add_(aty)
+        self.yty.add_(yty)
+        self.count += int(count)
 
     def all_reduce_(self) -> None:
         """Sum the accumulators over a ``torch.distributed`` process group (no-op without one)."""

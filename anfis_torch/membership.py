@@ -8,6 +8,13 @@ length ``M``, which is several times faster on CPU.  Parameters are stored direc
 :meth:`MembershipFunction.project_` restores validity after a gradient step
 (widths and slopes positive, breakpoints ordered).
 
+MFs that never vanish (gbell, gauss) also provide the training kernel of
+:mod:`anfis_torch.fused`: :meth:`MembershipFunction.training_grades` writes the
+grades (up to a common factor per input and sample, so that they never all
+underflow) and the pieces of their closed-form premise gradient into buffers,
+and :meth:`MembershipFunction.premise_grads` turns the batch sums of those pieces
+into ``d loss / d parameter`` (Jang 1993, eq. 12-14, for the bell).
+
 Initialisation follows MATLAB ``genfis`` grid partition from per-input data
 ranges ``[lo, hi]`` with ``w = (hi - lo) / (2 (M - 1))``:
 
@@ -72,6 +79,8 @@ class MembershipFunction(nn.Module):
     matlab_name: str = ""
     #: grades are never exactly zero, so rule strengths may be formed in the log domain
     log_domain: bool = False
+    #: K, the gradient pieces per grade that :meth:`training_grades` writes (0: no training kernel)
+    n_grad_terms: int = 0
 
     def __init__(self, n_systems: int, n_inputs: int, n_mfs: int,
                  dtype: torch.dtype | None = None, device: torch.device | str | None = None) -> None:
@@ -127,6 +136,27 @@ class MembershipFunction(nn.Module):
         raise NotImplementedError
 
     @torch.jit.unused
+    def training_grades(self, xt: Tensor, grades: Tensor, pieces: Tensor) -> None:  # pragma: no cover
+        """Training kernel, forward: write grades and gradient pieces into buffers.
+
+        Args:
+            xt: ``(S, D, B)`` inputs.
+            grades: ``(S, D, M, B)`` out: ``kappa[s, d, b] * mu``, with one positive factor
+                per input and sample (1 wherever any grade of the input exceeds ``e^-60``,
+                i.e. nearly always), so that the grades of an input never all underflow.
+            pieces: ``(S, D, M, K, B)`` out, ``K = n_grad_terms``: the terms ``phi_k`` with
+                ``d loss / d param = premise_grads(sum_b g * phi)``, where
+                ``g = d loss / d log mu``.
+        """
+        raise NotImplementedError(f"{type(self).__name__} has no training kernel")
+
+    @torch.jit.unused
+    def premise_grads(self, sums: Tensor) -> List[Tensor]:  # pragma: no cover
+        """Training kernel, backward: ``sums (S, D, M, K)`` of ``g * phi`` over the data ->
+        the gradient of every parameter, each ``(S, D, M)``, in ``param_names`` order."""
+        raise NotImplementedError(f"{type(self).__name__} has no training kernel")
+
+    @torch.jit.unused
     def scale_tensors(self, input_span: Tensor) -> List[Tensor]:
         """Per-parameter scales, each broadcastable to ``(S, D, M)``.
 
@@ -174,6 +204,46 @@ class GBellMF(MembershipFunction):
         z = self.b.unsqueeze(-1) * torch.log((t * t).clamp_min(1e-30))
         return -torch.nn.functional.softplus(z, 1.0, 30.0)  # linear above 30: error < 1e-13
 
+    n_grad_terms = 3
+
+    @torch.jit.unused
+    @torch.no_grad()
+    def training_grades(self, xt: Tensor, grades: Tensor, pieces: Tensor) -> None:
+        """See :meth:`MembershipFunction.training_grades`.  With ``t = (x - c) / a``,
+        ``z = b log t^2`` and ``s = sigmoid(z) = 1 - mu``: ``log mu = -softplus(z)``, so
+
+        ``d log mu / da = 2 b s / a``, ``d log mu / db = -s log t^2``,
+        ``d log mu / dc = 2 b s / (a t)``;
+
+        the pieces are ``[s, s log t^2, s / t]`` (``s / t`` zero where ``t^2`` is floored,
+        as autograd of the floor gives).  The grades are ``1 / (1 + e^(z - shift))``,
+        ``shift = max(min_m z - 60, 0)`` per input: where every MF of an input is that far
+        away, ``mu ~ e^-z`` to 1e-26, so the shift scales all of them by one factor.
+        """
+        ia = 1.0 / self.a  # (S, D, M)
+        t = torch.mul(xt.unsqueeze(2), ia.unsqueeze(-1)).sub_((self.c * ia).unsqueeze(-1))  # (S, D, M, B)
+        t2 = t * t
+        # where t^2 is floored, autograd of the floor gives d/dc = 0; s / t differs from it by
+        # at most s(floor) / sqrt(floor) < 1e-15 when b >= 1, so the mask is only needed below
+        floored = t2 < 1e-30 if bool(self.b.min() < 1.0) else None
+        t2.clamp_min_(1e-30)
+        s, s_log, s_inv = pieces.unbind(3)  # each (S, D, M, B)
+        torch.log(t2, out=s_log)
+        z = s_log * self.b.unsqueeze(-1)  # (S, D, M, B)
+        if bool(z.max() > 60.0):  # some input far from all of its MFs
+            z.sub_((z.amin(2, keepdim=True) - 60.0).clamp_min_(0.0))
+        torch.exp(z, out=grades).add_(1.0).reciprocal_()
+        torch.sub(1.0, grades, out=s)  # exact: where shifted, 1 - mu rounds to 1 as it should
+        s_log.mul_(s)
+        torch.div(t, t2, out=s_inv).mul_(s)
+        if floored is not None:
+            s_inv.masked_fill_(floored, 0.0)
+
+    @torch.jit.unused
+    def premise_grads(self, sums: Tensor) -> List[Tensor]:
+        coef = 2.0 * self.b.detach() / self.a.detach()  # (S, D, M)
+        return [coef * sums[..., 0], -sums[..., 1], coef * sums[..., 2]]
+
     @torch.jit.unused
     def init_grid_(self, lo: Tensor, hi: Tensor) -> None:
         centres, w = grid_width(lo, hi, self.n_mfs)
@@ -213,6 +283,30 @@ class GaussMF(MembershipFunction):
         """``log mu = -t^2 / 2``: ``xt: (S, D, B) -> (S, D, M, B)``."""
         t = (xt.unsqueeze(2) - self.c.unsqueeze(-1)) / self.sigma.unsqueeze(-1)  # (S, D, M, B)
         return -0.5 * t * t
+
+    n_grad_terms = 2
+
+    @torch.jit.unused
+    @torch.no_grad()
+    def training_grades(self, xt: Tensor, grades: Tensor, pieces: Tensor) -> None:
+        """See :meth:`MembershipFunction.training_grades`.  ``log mu = -t^2 / 2`` with
+        ``t = (x - c) / sigma``: ``d log mu / d sigma = t^2 / sigma``,
+        ``d log mu / dc = t / sigma``; the pieces are ``[t^2, t]``.  The grades are
+        ``e^(-(t^2/2 - shift))``, ``shift = max(min_m t^2/2 - 60, 0)`` per input (exact
+        ratios)."""
+        isg = 1.0 / self.sigma  # (S, D, M)
+        t2, t = pieces.unbind(3)  # each (S, D, M, B)
+        torch.mul(xt.unsqueeze(2), isg.unsqueeze(-1), out=t).sub_((self.c * isg).unsqueeze(-1))
+        torch.mul(t, t, out=t2)
+        z = t2 * -0.5  # log mu, (S, D, M, B)
+        if bool(z.min() < -60.0):
+            z.sub_((z.amax(2, keepdim=True) + 60.0).clamp_max_(0.0))
+        torch.exp(z, out=grades)
+
+    @torch.jit.unused
+    def premise_grads(self, sums: Tensor) -> List[Tensor]:
+        isg = 1.0 / self.sigma.detach()  # (S, D, M)
+        return [isg * sums[..., 0], isg * sums[..., 1]]
 
     @torch.jit.unused
     def init_grid_(self, lo: Tensor, hi: Tensor) -> None:
