@@ -6,7 +6,13 @@ The core (this package's top level): :class:`ANFIS` banks of S systems,
 (rotations and grasp geometry), ``planning`` (the analytical and the learned
 planner), ``data`` (the rotation data set), ``training`` (the ``train.py``
 pipeline), ``fis`` (MATLAB ``.fis`` files).
+
+Imported before torch, the package sets ``OMP_WAIT_POLICY=PASSIVE`` unless it
+is set (see :mod:`anfis_torch.threads`: spinning OpenMP threads stall on a
+shared machine).
 """
+
+from . import threads as _threads  # noqa: F401  (first: the wait policy must precede torch)
 
 import importlib
 from typing import Any

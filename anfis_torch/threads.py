@@ -1,0 +1,79 @@
+"""Intra-op threads for training, safe on a shared machine.
+
+torch's CPU threads are OpenMP threads (libgomp in the Linux wheels).  By
+default an OpenMP thread that reaches the end of a parallel region spins,
+waiting for the others, before it sleeps.  When another process keeps a core
+busy, one of torch's threads is descheduled; every parallel region then waits
+for it while the spinning thread burns its own time slice, until the scheduler
+steps in.  A hybrid epoch runs thousands of parallel regions (each chunk's
+ops), so on a 2-core machine with one busy neighbour the first 2-thread fit of
+the paper's workload took 24 to 81 s instead of 2 s (benchmarks/bench_train.py
+``--busy`` measures it).  With ``OMP_WAIT_POLICY=PASSIVE`` a waiting thread
+sleeps at once and the other one gets the core: 2 threads are then faster than
+1 even beside a busy process.
+
+The policy is read once, when torch loads its OpenMP runtime (``import
+torch``).  So:
+
+* importing :mod:`anfis_torch` before torch sets ``OMP_WAIT_POLICY=PASSIVE``
+  (unless the variable is already set: the user's choice wins);
+* :func:`training_threads` picks the threads of a fit: what the caller asked
+  for; with ``None``, the process setting (``torch.get_num_threads()``) when
+  OpenMP waits passively, and 1 thread when it spins (torch was imported first
+  without the variable), because spinning threads can stall every op;
+* :func:`intra_op_threads` applies a count for the duration of a fit.
+
+Where torch must be imported first, set ``OMP_WAIT_POLICY=PASSIVE`` in the
+environment (or ``torch.set_num_threads(1)``).
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from contextlib import contextmanager
+from typing import Iterator, Mapping, Optional
+
+__all__ = ["openmp_waits_passively", "training_threads", "intra_op_threads"]
+
+_TORCH_LOADED_FIRST = "torch" in sys.modules
+if not _TORCH_LOADED_FIRST:
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+#: the environment as the OpenMP runtime saw it (or will see it) when torch loaded
+_ENV_AT_LOAD = {k: os.environ[k] for k in ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT") if k in os.environ}
+
+
+def openmp_waits_passively(env: Optional[Mapping[str, str]] = None) -> bool:
+    """Whether waiting OpenMP threads sleep instead of spinning, given the environment
+    the runtime read (default: this process's, as it was when torch loaded)."""
+    env = _ENV_AT_LOAD if env is None else env
+    policy = env.get("OMP_WAIT_POLICY", "").strip().upper()
+    if policy in ("PASSIVE", "ACTIVE"):
+        return policy == "PASSIVE"
+    spin = env.get("GOMP_SPINCOUNT", "").strip()
+    return spin.isdigit() and int(spin) <= 10_000  # a few microseconds of spinning at most
+
+
+def training_threads(requested: Optional[int] = None) -> int:
+    """Intra-op threads for a fit: ``requested`` if given (>= 1), else the process setting
+    when OpenMP waits passively and 1 when it spins."""
+    if requested is not None:
+        if int(requested) < 1:
+            raise ValueError(f"expected threads >= 1 or None, got {requested}")
+        return int(requested)
+    return torch.get_num_threads() if openmp_waits_passively() else 1
+
+
+@contextmanager
+def intra_op_threads(n: int) -> Iterator[int]:
+    """Run the block with ``torch.set_num_threads(n)``, then restore the previous count."""
+    import torch
+
+    before = torch.get_num_threads()
+    if n != before:
+        torch.set_num_threads(n)
+    try:
+        yield n
+    finally:
+        if torch.get_num_threads() != before:
+            torch.set_num_threads(before)
