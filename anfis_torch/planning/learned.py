@@ -130,18 +130,40 @@ class ANFISPlanner(nn.Module):
 
     def forward(self, fingertips: Tensor, axis: int, sense: int) -> Tuple[Tensor, Tensor]:
         """``fingertips (B, F, 3), axis, sense -> (fingertips_next (B, F, 3), joints (B, F, J))``."""
-        if fingertips.dim() != 3 or fingertips.size(1) != 3 or fingertips.size(2) != 3:
-            raise ValueError("expected fingertips of shape (B, 3, 3), got " + str(list(fingertips.shape)))
+        self._check_fingertips(fingertips)
         if axis < 0 or axis > 2 or (sense != 1 and sense != -1):
             raise ValueError("expected axis in (0, 1, 2) and sense in (-1, 1), got "
                              + str(axis) + " and " + str(sense))
         key = 2 * axis + (1 if sense > 0 else 0)
+        pp_all, rel = self._pp_all(fingertips)  # (B, 6 * 9)
+        return self._ik_of(fingertips, rel, pp_all.narrow(1, key * self.n_pp, self.n_pp))
+
+    def forward_bank(self, fingertips: Tensor, bank: Tensor) -> Tuple[Tensor, Tensor]:
+        """:meth:`forward` with the PP bank as a tensor: ``bank`` () or (1,) int64,
+        ``2 * axis + (sense > 0)`` (:func:`pp_key`).  The same ops as :meth:`forward`,
+        with a gather for the bank, so that ``torch.export`` keeps it an input."""
+        self._check_fingertips(fingertips)
+        pp_all, rel = self._pp_all(fingertips)  # (B, 6 * 9)
         b = fingertips.size(0)
+        pp = pp_all.view(b, -1, self.n_pp).index_select(1, bank.reshape(1)).view(b, self.n_pp)
+        return self._ik_of(fingertips, rel, pp)
+
+    def _check_fingertips(self, fingertips: Tensor) -> None:
+        if fingertips.dim() != 3 or fingertips.size(1) != 3 or fingertips.size(2) != 3:
+            raise ValueError("expected fingertips of shape (B, 3, 3), got " + str(list(fingertips.shape)))
+
+    def _pp_all(self, fingertips: Tensor) -> Tuple[Tensor, Tensor]:
+        """All six PP banks at once: ``(B, F, 3) -> ((B, 6 * 9), rel (B, F, 3))``, ``rel`` the
+        fingertips in the PP frame."""
         rel = fingertips
         if self.pp_frame_code != 0:
             rel = fingertips - frame_origin(fingertips, self.pp_frame_code)  # (B, F, 3)
-        pp_out = self.pp(rel.index_select(1, self.pp_finger))  # (B, 6 * 9)
-        nxt = pp_out.narrow(1, key * self.n_pp, self.n_pp).reshape(b, 3, 3)  # (B, F, 3)
+        return self.pp(rel.index_select(1, self.pp_finger)), rel
+
+    def _ik_of(self, fingertips: Tensor, rel: Tensor, pp: Tensor) -> Tuple[Tensor, Tensor]:
+        """One bank's PP outputs ``pp (B, 9)`` -> next fingertips ``(B, F, 3)`` and joints ``(B, F, J)``."""
+        b = fingertips.size(0)
+        nxt = pp.reshape(b, 3, 3)  # (B, F, 3)
         if self.pp_residual:
             nxt = nxt + fingertips
         elif self.pp_frame_code != 0:

@@ -1,17 +1,50 @@
-"""Writing a run's artefacts atomically: the TorchScript planner and the bank checkpoint."""
+"""Writing a run's artefacts atomically: the planner files and the bank checkpoint.
+
+Two planner files, the same planner:
+
+* ``planner.pt`` (:func:`export_planner`): TorchScript, ``forward(fingertips,
+  axis: int, sense: int)`` and ``in_range``; deprecated by torch 2.13, kept for
+  the loaders that exist;
+* ``planner.pt2`` (:func:`export_planner_pt2`): ``torch.export``.  An exported
+  program takes tensors only, so its form is :class:`PlannerProgram`::
+
+      forward(fingertips: Tensor[B, F, 3], bank: Tensor[] int64)
+          -> (fingertips_next: Tensor[B, F, 3], joints_next: Tensor[B, F, J],
+              in_range: Tensor[B] bool)
+
+  with ``bank = 2 * axis + (sense > 0)``, the order of ``banks`` in the file's
+  metadata (``X-, X+, Y-, Y+, Z-, Z+``), and ``in_range`` as the third output.
+  The metadata (``extra/anfis_planner.json`` in the archive: format, banks,
+  dtype, ``input_lower`` / ``input_upper``) travels inside the file.  By default
+  the file is the exported program (``torch.export.save``, a few seconds to
+  write, loaded with ``torch.export.load``); with ``aoti=True`` it is an
+  AOTInductor package instead (compiled C++, as fast as TorchScript per step,
+  about 40 s to compile on a 2-core machine), loaded with
+  ``torch._inductor.aoti_load_package``.  ``deploy.planner_file.load_planner``
+  reads both.
+"""
 
 from __future__ import annotations
 
+import json
+import shutil
+import tempfile
+import zipfile
 from pathlib import Path
-from typing import Dict, Mapping
+from typing import Dict, Mapping, Tuple
 
 import torch
+from torch import Tensor, nn
 
 from ..io import atomic_write
 from ..model import ANFIS
-from ..planning import ANFISPlanner
+from ..planning import PP_KEYS, ANFISPlanner
 
-__all__ = ["export_planner", "save_banks"]
+__all__ = ["export_planner", "PlannerProgram", "PLANNER_FORMAT", "export_planner_pt2", "save_banks"]
+
+#: the ``format`` field of a ``planner.pt2``'s metadata (bump when the program's signature changes)
+PLANNER_FORMAT = "anfis-planner-pt2/1"
+METADATA_NAME = "anfis_planner.json"
 
 
 def export_planner(planner: ANFISPlanner, path: Path) -> torch.jit.ScriptModule:
@@ -24,6 +57,62 @@ def export_planner(planner: ANFISPlanner, path: Path) -> torch.jit.ScriptModule:
     frozen = torch.jit.freeze(scripted, preserved_attrs=["in_range", "input_lower", "input_upper"])
     atomic_write(path, lambda p: torch.jit.save(frozen, str(p)))
     return frozen
+
+
+class PlannerProgram(nn.Module):
+    """The export form of an :class:`ANFISPlanner`: the PP bank and the range check as tensors.
+
+    ``forward(fingertips (B, F, 3), bank () int64) -> (fingertips_next (B, F, 3),
+    joints_next (B, F, J), in_range (B,) bool)``; ``bank`` as in :func:`anfis_torch.planning.pp_key`.
+    """
+
+    def __init__(self, planner: ANFISPlanner) -> None:
+        super().__init__()
+        self.planner = planner
+
+    def forward(self, fingertips: Tensor, bank: Tensor) -> Tuple[Tensor, Tensor, Tensor]:
+        nxt, joints = self.planner.forward_bank(fingertips, bank)
+        return nxt, joints, self.planner.in_range(fingertips)
+
+
+def export_planner_pt2(planner: ANFISPlanner, path: Path, aoti: bool = False) -> torch.export.ExportedProgram:
+    """``torch.export`` the planner (dynamic batch) and write ``path`` atomically.
+
+    ``aoti=False``: the exported program (``torch.export.save``); ``True``: an AOTInductor
+    package of it.  Returns the exported program.
+    """
+    planner = planner.eval()
+    lo, hi = planner.input_lower, planner.input_upper
+    example = (lo + (hi - lo) * torch.linspace(0.25, 0.75, 2, dtype=lo.dtype).view(2, 1, 1),  # (2, F, 3)
+               torch.tensor(0))
+    batch = torch.export.Dim("batch", min=1, max=1 << 20)
+    with torch.no_grad():
+        program = torch.export.export(PlannerProgram(planner), example, dynamic_shapes=({0: batch}, None))
+    meta = json.dumps({
+        "format": PLANNER_FORMAT,
+        "kind": "aoti" if aoti else "exported_program",
+        "signature": "forward(fingertips[B,3,3], bank[] int64) -> (fingertips_next[B,3,3], "
+                     "joints_next[B,3,4], in_range[B] bool); bank = banks.index(axis letter + sense sign)",
+        "banks": list(PP_KEYS),
+        "dtype": str(lo.dtype).replace("torch.", ""),
+        "input_lower": lo.tolist(),
+        "input_upper": hi.tolist(),
+    }, indent=1)
+
+    def write(tmp: Path) -> None:
+        if not aoti:
+            torch.export.save(program, str(tmp), extra_files={METADATA_NAME: meta})
+            return
+        with tempfile.TemporaryDirectory() as work:  # the packager wants a name ending in .pt2
+            package = Path(work) / "planner.pt2"
+            torch._inductor.aoti_compile_and_package(program, package_path=str(package))
+            with zipfile.ZipFile(package, "a") as z:
+                root = z.namelist()[0].split("/", 1)[0]  # the archive's root folder
+                z.writestr(f"{root}/extra/{METADATA_NAME}", meta)
+            shutil.copyfile(package, tmp)
+
+    atomic_write(Path(path), write)
+    return program
 
 
 def save_banks(banks: Mapping[str, ANFIS], names: Mapping[str, Dict[str, list]], path: Path) -> None:

@@ -24,7 +24,7 @@ from ..planning import ANFISPlanner, AnalyticalPlanner
 from .datamodule import BANK_NAMES, RotationDataModule
 from .evaluation import closed_loop, one_step_errors
 from ..io import write_json
-from .export import export_planner, save_banks
+from .export import export_planner, export_planner_pt2, save_banks
 from .figures import (plot_joint_trajectories, plot_mf_banks, plot_physics_rotation, plot_predicted_vs_expected,
                       plot_trajectories)
 from .module import HybridANFISModule
@@ -79,6 +79,7 @@ def run(cfg: DictConfig) -> dict:
 
     planner = build_planner(module, dm)
     export_planner(planner, run_dir / "planner.pt")
+    export_planner_pt2(planner, run_dir / "planner.pt2", aoti=bool(cfg.get("export_aoti", False)))
     save_banks(module.banks, {k: {"systems": v, "inputs": ["x", "y", "z"]}
                               for k, v in module.system_names.items()}, run_dir / "banks.pt")
 
@@ -126,6 +127,7 @@ def run(cfg: DictConfig) -> dict:
         **({"physics": physics} if physics is not None else {}),
         "train_seconds": train_seconds,
         "planner": "planner.pt",
+        "planner_pt2": "planner.pt2",
         "model": {"n_mfs": int(cfg.model.n_mfs), "mf": str(cfg.model.mf), "order": int(cfg.model.order),
                   "optimizer": str(cfg.model.optimizer), "epochs": int(cfg.trainer.max_epochs),
                   "rules": int(cfg.model.n_mfs) ** 3, "pp_residual": bool(dm.pp_residual), "pp_frame": dm.pp_frame},

@@ -3,18 +3,20 @@
 import json
 from pathlib import Path
 
+import pytest
 from hydra import compose, initialize_config_dir
 
 DEPLOY_CONFIGS = Path(__file__).resolve().parents[2] / "configs" / "deploy"
 
 
-def test_trained_planner_runs_on_the_simulated_hand(smoke_run, tmp_path):
+@pytest.mark.parametrize("planner_file", ["planner.pt", "planner.pt2"])
+def test_trained_planner_runs_on_the_simulated_hand(smoke_run, tmp_path, planner_file):
     from deploy.run import run_deploy
 
     out, _ = smoke_run
     with initialize_config_dir(config_dir=str(DEPLOY_CONFIGS), version_base="1.3"):
         cfg = compose(config_name="deploy", overrides=[
-            f"planner={out / 'planner.pt'}", "axis=z", "angle=2", "cycles=1", "bus=sim",
+            f"planner={out / planner_file}", "axis=z", "angle=2", "cycles=1", "bus=sim",
             "sim.start=planner_centre", "control.max_run_s=20"])
     summary = run_deploy(cfg, tmp_path / "deploy", install_sigint=False)
     assert summary["stop_reason"] == "completed", summary

@@ -11,7 +11,7 @@ from .conftest import compose_train as _compose
 
 def test_run_directory_contract(smoke_run):
     out, report = smoke_run
-    for name in ("report.json", "report.md", "planner.pt", "banks.pt", "figures"):
+    for name in ("report.json", "report.md", "planner.pt", "planner.pt2", "banks.pt", "figures"):
         assert (out / name).exists(), name
     assert list((out / "tensorboard").glob("events.out.tfevents.*"))
     assert (out / "checkpoints" / "last.ckpt").exists()
@@ -67,6 +67,33 @@ def test_planner_file_loads_alone_and_matches(smoke_run):
             if bool(m.any()):
                 sq[m] = ((planner(p_k[m], a, s)[0] - p_next[m]) * 1000).reshape(-1, 9) ** 2
     assert sq.mean().item() == pytest.approx(report["pp"]["mean_mse_mm2"], rel=1e-9)
+
+
+@pytest.mark.filterwarnings("error::DeprecationWarning")
+def test_planner_pt2_equals_the_torchscript_file(smoke_run):
+    """planner.pt2 (torch.export) through the deploy loader: the TorchScript file's numbers."""
+    from deploy.planner_file import load_planner
+
+    out, report = smoke_run
+    pt2 = load_planner(out / "planner.pt2")
+    assert pt2.kind == "exported_program" and pt2.banks == ["X-", "X+", "Y-", "Y+", "Z-", "Z+"]
+    with pytest.warns(DeprecationWarning):  # the TorchScript loader, the reference here
+        ts = torch.jit.load(str(out / "planner.pt"))
+    assert pt2.input_lower.tolist() == ts.input_lower.tolist() and pt2.input_upper.tolist() == ts.input_upper.tolist()
+    lo, hi = ts.input_lower, ts.input_upper
+    g = torch.Generator().manual_seed(0)
+    p = lo + (hi - lo) * (torch.rand(6, 3, 3, generator=g, dtype=lo.dtype) * 1.2 - 0.1)  # some outside the range
+    for bank, key in enumerate(pt2.banks):
+        axis, sense = "XYZ".index(key[0]), 1 if key[1] == "+" else -1
+        nxt, q, inside = pt2.module(p, torch.tensor(bank))
+        want_nxt, want_q = ts(p, axis, sense)
+        torch.testing.assert_close(nxt, want_nxt, atol=1e-12, rtol=0)
+        torch.testing.assert_close(q, want_q, atol=1e-12, rtol=0)
+        assert inside.tolist() == ts.in_range(p).tolist()
+        one_p, one_q = pt2(p[0].numpy(), axis, sense)  # the loop's call, batch 1
+        torch.testing.assert_close(torch.as_tensor(one_p), want_nxt[0], atol=1e-12, rtol=0)
+        torch.testing.assert_close(torch.as_tensor(one_q), want_q[0], atol=1e-12, rtol=0)
+    assert not all(inside.tolist()) and any(inside.tolist())
 
 
 def test_banks_checkpoint_exports_to_fis(smoke_run, tmp_path):

@@ -1,0 +1,108 @@
+"""The torch.export planner file (planner.pt2) through the deploy loader: contract and clear refusals."""
+
+from __future__ import annotations
+
+import json
+import zipfile
+
+import numpy as np
+import pytest
+import torch
+
+from anfis_torch import ANFIS
+from anfis_torch.planning import ANFISPlanner
+from anfis_torch.training.export import PLANNER_FORMAT, export_planner_pt2
+from deploy.planner_file import PT2_FORMAT, PlannerFileError, load_planner
+
+pytestmark = pytest.mark.filterwarnings("error::DeprecationWarning")  # the new path needs no filters
+
+
+def _planner(dtype=torch.float64) -> ANFISPlanner:
+    def bank(s, seed):
+        g = torch.Generator().manual_seed(seed)
+        b = ANFIS(s, 3, 2, dtype=dtype)
+        b.init_from_data(torch.rand(50, s, 3, generator=g, dtype=dtype) * 0.1)
+        with torch.no_grad():
+            b.consequent.theta.copy_(torch.randn(b.consequent.theta.shape, generator=g, dtype=dtype) * 0.01)
+        return b
+
+    lo, hi = torch.zeros(3, 3, dtype=dtype), torch.full((3, 3), 0.1, dtype=dtype)
+    return ANFISPlanner([bank(9, k) for k in range(6)], bank(12, 99), True, lo, hi, pp_frame="centroid")
+
+
+def test_formats_agree():
+    assert PT2_FORMAT == PLANNER_FORMAT  # deploy cannot import the exporter: one constant each
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_loaded_pt2_equals_the_planner(tmp_path, dtype):
+    planner = _planner(dtype)
+    export_planner_pt2(planner, tmp_path / "planner.pt2")
+    loaded = load_planner(tmp_path / "planner.pt2")
+    assert loaded.kind == "exported_program" and loaded.dtype == dtype
+    np.testing.assert_array_equal(loaded.input_upper, planner.input_upper.double().numpy())
+    tips = np.random.default_rng(0).uniform(0.0, 0.1, (3, 3))
+    tol = 1e-12 if dtype == torch.float64 else 1e-6
+    for axis in range(3):
+        for sense in (-1, 1):
+            p, q = loaded(tips, axis, sense)
+            with torch.no_grad():
+                want_p, want_q = planner(torch.as_tensor(tips, dtype=dtype).unsqueeze(0), axis, sense)
+            np.testing.assert_allclose(p, want_p[0].double().numpy(), atol=tol, rtol=0)
+            np.testing.assert_allclose(q, want_q[0].double().numpy(), atol=tol, rtol=0)
+    with pytest.raises(Exception, match="expected axis"):
+        loaded(tips, 3, 1)
+    loaded.warm_up(0)
+
+
+def test_batch_is_dynamic(tmp_path):
+    planner = _planner()
+    export_planner_pt2(planner, tmp_path / "planner.pt2")
+    module = load_planner(tmp_path / "planner.pt2").module
+    for b in (1, 3, 17):
+        p = torch.rand(b, 3, 3, dtype=torch.float64) * 0.12
+        nxt, q, inside = module(p, torch.tensor(5))
+        with torch.no_grad():
+            want = planner(p, 2, 1)
+        torch.testing.assert_close(nxt, want[0], atol=1e-12, rtol=0)
+        torch.testing.assert_close(q, want[1], atol=1e-12, rtol=0)
+        assert inside.tolist() == planner.in_range(p).tolist()
+
+
+def test_refusals_name_what_was_expected(tmp_path):
+    junk = tmp_path / "junk.pt2"
+    junk.write_bytes(b"not a zip")
+    with pytest.raises(PlannerFileError, match="expected a torch.export archive"):
+        load_planner(junk)
+    ep = torch.export.export(torch.nn.Linear(3, 3).double(), (torch.rand(1, 3, dtype=torch.float64),))
+    torch.export.save(ep, str(tmp_path / "other.pt2"))
+    with pytest.raises(PlannerFileError, match="expected extra/anfis_planner.json"):
+        load_planner(tmp_path / "other.pt2")
+    export_planner_pt2(_planner(), tmp_path / "old.pt2")
+    with zipfile.ZipFile(tmp_path / "old.pt2") as z:
+        items = {n: z.read(n) for n in z.namelist()}
+    with zipfile.ZipFile(tmp_path / "old.pt2", "w") as z:
+        for n, data in items.items():
+            if n.endswith("extra/anfis_planner.json"):
+                meta = json.loads(data)
+                meta["format"] = "anfis-planner-pt2/0"
+                data = json.dumps(meta).encode()
+            z.writestr(n, data)
+    with pytest.raises(PlannerFileError, match="expected planner format 'anfis-planner-pt2/1'"):
+        load_planner(tmp_path / "old.pt2")
+
+
+@pytest.mark.slow
+def test_aoti_package_equals_the_planner(tmp_path):
+    """AOTInductor packaging (about 40 s of C++ compilation on 2 cores)."""
+    planner = _planner()
+    export_planner_pt2(planner, tmp_path / "planner.pt2", aoti=True)
+    loaded = load_planner(tmp_path / "planner.pt2")
+    assert loaded.kind == "aoti"
+    tips = np.random.default_rng(1).uniform(0.0, 0.1, (3, 3))
+    for axis, sense in ((0, -1), (1, 1), (2, 1)):
+        p, q = loaded(tips, axis, sense)
+        with torch.no_grad():
+            want_p, want_q = planner(torch.as_tensor(tips).unsqueeze(0), axis, sense)
+        np.testing.assert_allclose(p, want_p[0].numpy(), atol=1e-12, rtol=0)
+        np.testing.assert_allclose(q, want_q[0].numpy(), atol=1e-12, rtol=0)
