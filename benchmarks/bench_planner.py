@@ -1,17 +1,20 @@
-"""One planner iteration at batch 1, one thread: ANFIS (eager, TorchScript) vs analytical.
+"""One planner iteration at batch 1, one thread: ANFIS (eager, TorchScript, torch.export) vs analytical.
 
 The paper (Sheikhsamad et al. 2024, Fig. 13) reports 4.8 ms per ANFIS iteration
 and 1.0 ms for the analytical planner.  This script times, in one run:
 
 * the ANFIS planner in eager PyTorch,
 * the same planner as the exported TorchScript file (scripted and frozen),
+* the same planner as ``planner.pt2`` (``torch.export``): the exported program
+  as ``torch.export.load(...).module()`` runs it, and (unless ``--no-aoti``)
+  compiled into an AOTInductor package (the compile time is printed),
 * one analytical-planner iteration (rigid rotation + warm-started DLS IK of the
   three fingers + feasibility checks, ``AnalyticalPlanner.step``); ratios are
   taken against it,
 
 and draws a bar chart like the paper's Figure 13.
 
-    python benchmarks/bench_planner.py [--planner RUN/planner.pt] [--out planner_timing.png]
+    python benchmarks/bench_planner.py [--planner RUN/planner.pt] [--no-aoti] [--out planner_timing.png]
 
 Without ``--planner`` it trains a planner on the default data first (about 30 s).
 """
@@ -56,6 +59,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--planner", type=Path, default=None, help="a planner.pt (default: train one now)")
     ap.add_argument("--iters", type=int, default=3000)
+    ap.add_argument("--no-aoti", action="store_true", help="skip the AOTInductor package (about 40 s to compile)")
     ap.add_argument("--out", type=Path, default=Path("planner_timing.png"))
     args = ap.parse_args()
     torch.set_num_threads(1)
@@ -88,19 +92,38 @@ def main() -> None:
     area0 = grasp_area(p)
     axis, sense = int(ds.axis[0]), int(ds.sense[0])
 
+    from anfis_torch.planning import pp_key
+    from anfis_torch.training.export import export_planner_pt2
+    from deploy.planner_file import load_planner
+
+    bank = torch.tensor(pp_key(axis, sense))
+    pt2 = {}
+    export_planner_pt2(eager, tmp / "planner.pt2")
+    pt2["ANFIS .pt2 program"] = load_planner(tmp / "planner.pt2").module
+    if not args.no_aoti:
+        t = time.perf_counter()
+        export_planner_pt2(eager, tmp / "planner_aoti.pt2", aoti=True)
+        print(f"AOTInductor package compiled in {time.perf_counter() - t:.1f} s")
+        pt2["ANFIS .pt2 AOTInductor"] = load_planner(tmp / "planner_aoti.pt2").module
     with torch.no_grad():
+        want = scripted(p, axis, sense)
+        for name, mod in pt2.items():
+            got = mod(p, bank)
+            diff = max(float((a - b).abs().max()) for a, b in zip(got[:2], want))
+            print(f"{name}: max |difference| to the TorchScript file {diff:.1e}")
         rows = [
             ("ANFIS eager", timeit(lambda: eager(p, axis, sense), args.iters)),
             ("ANFIS TorchScript", timeit(lambda: scripted(p, axis, sense), args.iters)),
+            *[(name, timeit(lambda mod=mod: mod(p, bank), args.iters)) for name, mod in pt2.items()],
             ("analytical torch", timeit(lambda: analytical.step(p, q, axis, sense, area0=area0), args.iters // 3)),
         ]
-    ana = statistics.median(rows[2][1])
+    ana = statistics.median(rows[-1][1])
     print(f"one planner iteration, batch 1, 1 thread, torch {torch.__version__} (paper: ANFIS 4.8 ms, analytical 1.0 ms)")
-    print(f"{'planner':<20}{'median us':>10}{'p90 us':>9}{'vs analytical':>15}")
+    print(f"{'planner':<24}{'median us':>10}{'p90 us':>9}{'vs analytical':>15}")
     for name, t in rows:
         med = statistics.median(t)
         p90 = sorted(t)[int(0.9 * len(t))]
-        print(f"{name:<20}{med:>10.1f}{p90:>9.1f}{med / ana:>14.2f}x")
+        print(f"{name:<24}{med:>10.1f}{p90:>9.1f}{med / ana:>14.2f}x")
 
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
@@ -110,7 +133,8 @@ def main() -> None:
     ax = fig.subplots()
     names = [r[0] for r in rows] + ["paper ANFIS", "paper analytical"]
     vals = [statistics.median(r[1]) / 1000 for r in rows] + [4.8, 1.0]
-    ax.bar(names, vals, color=["C0", "C0", "C1", "C7", "C7"])
+    ax.bar(names, vals, color=["C1" if n.startswith("analytical") else "C7" if n.startswith("paper") else "C0"
+                               for n in names])
     ax.set_ylabel("ms per iteration")
     ax.set_yscale("log")
     ax.tick_params(axis="x", labelsize=7)

@@ -1,17 +1,37 @@
-"""The paper's training workload, batched against a loop of single systems.
+"""The paper's training workload: batched against a loop of single systems, and against the CPU's limit.
 
 21 ANFIS systems (9 PP + 12 IK), 3 inputs, 2 gbell MFs (8 rules), 6750 samples,
 30 hybrid epochs, trained (a) as one batched bank and (b) as 21 single systems
-in a Python loop, in the same run.  Prints both times and the ratio for float32
-and float64, with one torch thread and with all cores (``--threads``).
+in a Python loop, in the same run, for float32 and float64, with one torch
+thread and with all cores.  Printed beside them:
 
-    python benchmarks/bench_train.py [--repeats 3] [--threads 1 2]
+* the matmul limit: this CPU's batched float32 matmul rate, measured here on the
+  Gram product's own shape (``(S, B, R*P)^T (S, B, R*P)``, one thread), and the
+  time the 30 epochs' Gram sums ``2 N S (R P)^2`` would take at that rate (the
+  one part of an epoch no method skips; the rest is elementwise work);
+* the autograd path (``kernel=False``, the code before the training kernel) at
+  one thread, for the before/after ratio;
+* CPU seconds beside wall seconds: the machine may be shared, and a process
+  that is descheduled loses wall time, not CPU time.
+
+``--busy`` adds the thread check: each configuration in a fresh process, once
+alone and once beside a busy process (``while True: pass``), 1 thread against
+2 threads with the library's wait policy (``OMP_WAIT_POLICY=PASSIVE``) and with
+OpenMP's spin-waiting (``OMP_WAIT_POLICY=ACTIVE``).  ``--profile`` prints the
+torch.profiler table of one batched fit.
+
+    python benchmarks/bench_train.py [--repeats 3] [--threads 1 2] [--busy] [--profile]
 """
 
 from __future__ import annotations
 
+import anfis_torch  # noqa: F401  (first: sets the OpenMP wait policy before torch loads)
+
 import argparse
+import json
 import os
+import subprocess
+import sys
 import time
 
 import torch
@@ -20,6 +40,7 @@ from anfis_torch import ANFIS
 from anfis_torch.hybrid import fit_hybrid
 
 S, D, M, N, EPOCHS = 21, 3, 2, 6750, 30
+K = M ** D * (D + 1)  # consequent parameters per system, R * P
 
 
 def workload(dtype: torch.dtype):
@@ -31,45 +52,149 @@ def workload(dtype: torch.dtype):
     return x.to(dtype), y.to(dtype)
 
 
-def batched(x, y, dtype):
+def batched(x, y, dtype, threads, kernel=None):
     model = ANFIS(S, D, M, dtype=dtype)
-    return fit_hybrid(model, x, y, epochs=EPOCHS, progress=False)
+    return fit_hybrid(model, x, y, epochs=EPOCHS, progress=False, threads=threads, kernel=kernel)
 
 
-def looped(x, y, dtype):
+def looped(x, y, dtype, threads):
     out = []
     for s in range(S):
         model = ANFIS(1, D, M, dtype=dtype)
-        out.append(fit_hybrid(model, x[:, s], y[:, s:s + 1], epochs=EPOCHS, progress=False))
+        out.append(fit_hybrid(model, x[:, s], y[:, s:s + 1], epochs=EPOCHS, progress=False, threads=threads))
     return out
 
 
-def best_of(fn, repeats):
-    times = []
+def timed(fn, repeats):
+    """Best wall and CPU seconds over ``repeats`` calls, and the last result."""
+    walls, cpus = [], []
     for _ in range(repeats):
-        t = time.perf_counter()
+        w, c = time.perf_counter(), time.process_time()
         res = fn()
-        times.append(time.perf_counter() - t)
-    return min(times), res
+        walls.append(time.perf_counter() - w)
+        cpus.append(time.process_time() - c)
+    return min(walls), min(cpus), res
+
+
+def matmul_rate(repeats: int = 7) -> float:
+    """GFLOP/s of one thread's batched float32 matmul on the Gram product's shape."""
+    b = 1024
+    a = torch.rand(S, b, K)
+    out = torch.empty(S, K, K)
+    flops = 2 * S * b * K * K
+    with torch.inference_mode():
+        torch.set_num_threads(1)
+        torch.bmm(a.transpose(1, 2), a, out=out)
+        best = float("inf")
+        for _ in range(repeats):
+            t = time.perf_counter()
+            for _ in range(20):
+                torch.bmm(a.transpose(1, 2), a, out=out)
+            best = min(best, (time.perf_counter() - t) / 20)
+    return flops / best / 1e9
+
+
+def child_fit(threads: int, dtype: str, calls: int) -> None:
+    """One fresh process: ``calls`` batched fits; prints their wall seconds as JSON."""
+    dt = getattr(torch, dtype)
+    x, y = workload(dt)
+    out = []
+    for _ in range(calls):
+        t = time.perf_counter()
+        batched(x, y, dt, threads)
+        out.append(time.perf_counter() - t)
+    print(json.dumps(out))
+
+
+def busy_check(calls: int, timeout: float) -> None:
+    """1 against 2 threads in fresh processes, alone and beside a busy process."""
+    print(f"\nthread check: float32 batched fit, each row a fresh process ({calls} calls, seconds each)")
+    print(f"{'neighbour':<11}{'wait policy':<13}{'threads':<9}calls")
+    for neighbour in (False, True):
+        busy = subprocess.Popen([sys.executable, "-c", "while True: pass"]) if neighbour else None
+        try:
+            time.sleep(0.5)
+            for policy, threads in (("PASSIVE", 1), ("PASSIVE", 2), ("ACTIVE", 2)):
+                env = dict(os.environ, OMP_WAIT_POLICY=policy)
+                cmd = [sys.executable, __file__, "--child-fit", str(threads), "float32", str(calls)]
+                try:
+                    res = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=timeout, check=True)
+                    walls = " ".join(f"{t:.2f}" for t in json.loads(res.stdout.strip().splitlines()[-1]))
+                except subprocess.TimeoutExpired:
+                    walls = f"> {timeout:.0f} s in all (killed)"
+                print(f"{'busy' if neighbour else 'none':<11}{policy:<13}{threads:<9}{walls}", flush=True)
+        finally:
+            if busy is not None:
+                busy.kill()
+                busy.wait()
+
+
+def profile_table() -> None:
+    from torch.profiler import ProfilerActivity, profile
+
+    x, y = workload(torch.float32)
+    batched(x, y, torch.float32, 1)
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        batched(x, y, torch.float32, 1)
+    print("\nprofile of one batched float32 fit, 1 thread (profiler overhead included):")
+    print(prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=15))
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--threads", type=int, nargs="+", default=[1, os.cpu_count() or 1])
+    ap.add_argument("--busy", action="store_true", help="also the 1-vs-2-thread check beside a busy process")
+    ap.add_argument("--busy-calls", type=int, default=2)
+    ap.add_argument("--busy-timeout", type=float, default=120.0)
+    ap.add_argument("--profile", action="store_true", help="also print a profile of one batched fit")
+    ap.add_argument("--child-fit", nargs=3, metavar=("THREADS", "DTYPE", "CALLS"), help=argparse.SUPPRESS)
     args = ap.parse_args()
-    print(f"workload: S={S} systems, D={D} inputs, M={M} gbell MFs (R={M ** D} rules), "
-          f"N={N} samples, {EPOCHS} hybrid epochs, torch {torch.__version__}")
-    print(f"{'threads':<8}{'dtype':<9}{'batched s':>11}{'loop s':>9}{'ratio':>8}{'max |dRMSE|':>13}")
+    if args.child_fit:
+        child_fit(int(args.child_fit[0]), args.child_fit[1], int(args.child_fit[2]))
+        return
+
+    gflop = 2 * N * S * K * K * EPOCHS / 1e9
+    rate = matmul_rate()
+    limit = gflop / rate
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    print(f"workload: S={S} systems, D={D} inputs, M={M} gbell MFs (R={M ** D} rules), N={N} samples, "
+          f"{EPOCHS} hybrid epochs, torch {torch.__version__}")
+    print(f"machine: {os.cpu_count()} CPUs, load average {load:.1f} when started "
+          f"(OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY', 'unset')})")
+    print(f"matmul limit: batched float32 matmul {rate:.0f} GFLOP/s on 1 thread; the {EPOCHS} epochs' Gram "
+          f"sums (2 N S (RP)^2 = {gflop:.1f} GFLOP) take {limit:.3f} s at that rate")
+    print(f"{'threads':<8}{'dtype':<9}{'batched s':>10}{'cpu s':>8}{'x limit':>9}{'loop s':>8}{'ratio':>8}"
+          f"{'max |dRMSE|':>13}")
+    rmse = {}
     for threads, dtype in [(t, d) for t in dict.fromkeys(args.threads) for d in (torch.float32, torch.float64)]:
-        torch.set_num_threads(threads)
         x, y = workload(dtype)
-        batched(x, y, dtype)  # warm-up
-        tb, hb = best_of(lambda: batched(x, y, dtype), args.repeats)
-        tl, hl = best_of(lambda: looped(x, y, dtype), args.repeats)
+        batched(x, y, dtype, threads)  # warm-up
+        tb, cb, hb = timed(lambda: batched(x, y, dtype, threads), args.repeats)
+        tl, _, hl = timed(lambda: looped(x, y, dtype, threads), args.repeats)
+        rmse[dtype] = hb.train_rmse
         loop_rmse = torch.stack([h.train_rmse[:, 0] for h in hl], 1)
         diff = float((hb.train_rmse - loop_rmse).abs().max())
-        print(f"{threads:<8}{str(dtype).replace('torch.', ''):<9}{tb:>11.3f}{tl:>9.3f}{tl / tb:>7.1f}x{diff:>13.2e}")
+        name = str(dtype).replace("torch.", "")
+        print(f"{threads:<8}{name:<9}{tb:>10.3f}{cb:>8.3f}{tb / limit:>8.1f}x{tl:>8.3f}{tl / tb:>7.1f}x{diff:>13.2e}",
+              flush=True)
+    drift = float((rmse[torch.float32].double() - rmse[torch.float64]).abs().max())
+    print(f"float32 against float64 training RMSE, all epochs and systems: max |d| = {drift:.2e} "
+          f"(RMSE about {float(rmse[torch.float64][-1].mean()):.3f})")
+
+    print("\nbefore the training kernel (autograd, kernel=False), batched, 1 thread:")
+    for dtype in (torch.float32, torch.float64):
+        x, y = workload(dtype)
+        ta, ca, ha = timed(lambda: batched(x, y, dtype, 1, kernel=False), args.repeats)
+        tk, ck, hk = timed(lambda: batched(x, y, dtype, 1), args.repeats)
+        diff = float((ha.train_rmse - hk.train_rmse).abs().max())
+        print(f"  {str(dtype).replace('torch.', ''):<8} autograd {ta:.3f} s (cpu {ca:.3f}), kernel {tk:.3f} s "
+              f"(cpu {ck:.3f}): {ta / tk:.1f}x faster; max |dRMSE| {diff:.2e}", flush=True)
+
+    if args.profile:
+        profile_table()
+    if args.busy:
+        busy_check(args.busy_calls, args.busy_timeout)
 
 
 if __name__ == "__main__":
