@@ -176,6 +176,7 @@ class FusedEpoch:
         self._pair_sums32 = None if ref.dtype == torch.float64 else torch.empty(s, u, self.n_reg + p, **kw)
         self.basis = regressor_basis(model).to(torch.float64)  # (S, RP, RP)
         self.index = gram_index(model)  # (RP, RP)
+        self._kept_versions: Optional[List[int]] = None  # premise versions pass 1 saw (keep=True)
 
     @property
     def n_chunks(self) -> int:
@@ -210,6 +211,8 @@ class FusedEpoch:
                 pair_sums.baddbmm_(pairs, self.reg_pairs[i])
             else:  # float32 products of well-conditioned rows, float64 across chunks
                 pair_sums.add_(torch.bmm(pairs, self.reg_pairs[i], out=self._pair_sums32))
+        if self.keep:
+            self._kept_versions = [p._version for p in m.premise_parameters()]
         ata = pair_sums[:, :, :self.n_reg].flatten(1)[:, self.index]  # (S, RP, RP), centred basis
         # A'^T y: sum_b wbar_r x'_p y = sum over r' of the pair sums of (r, r') (sum_r' wbar_r' = 1)
         aty = pair_sums[:, :, self.n_reg:][:, m.rules.pair_index].sum(2)  # (S, R, P)
@@ -226,6 +229,10 @@ class FusedEpoch:
         ``d SSE / d p`` is added to ``p.grad`` of every premise parameter ``p`` (as autograd
         accumulates)."""
         m = self.model
+        if self.keep and self._kept_versions != [p._version for p in m.premise_parameters()]:
+            raise RuntimeError("expected gram() with the current premises before backward() (keep=True "
+                               "carries pass 1 over), got " + ("no gram() yet" if self._kept_versions is None
+                                                             else "premises changed since gram()"))
         s, d, mm, k = m.n_systems, m.n_inputs, m.n_mfs, m.membership.n_grad_terms
         ref = m.consequent.theta
         sse = torch.zeros(s, dtype=torch.float64, device=ref.device)
