@@ -35,6 +35,14 @@ before the solve: solvers and ridge see the sums of the regressors ``[x, 1]``.
 With well-conditioned rows a float32 model forms each chunk's Gram product in
 float32 (the float64 copy of the design matrix is gone) and accumulates the
 chunks in float64; a float64 model works in float64 throughout.
+
+Extending.  The MF supplies :meth:`training_grades` / :meth:`premise_grads`, the
+rule base :meth:`normalized_strengths`, :meth:`strength_pairs`, ``pair_index`` and
+:meth:`log_grade_grad`; nothing here assumes more of the grid than those.  Both
+results are sums over samples, so data-parallel ranks can all-reduce them: the
+Gram sums (``GramAccumulator.all_reduce_``, as the caller does before the solve)
+and the premise-gradient sums (``sums`` in :meth:`FusedEpoch.backward`, before
+:meth:`premise_grads`, which is linear).
 """
 
 from __future__ import annotations
@@ -51,8 +59,8 @@ from .rules import GridRules, symmetric_pairs
 __all__ = ["supports_fused", "default_chunk_size", "regressor_basis", "gram_index", "FusedEpoch"]
 
 #: bytes of one chunk's largest working tensor.  Smaller chunks stay in L2 but pay the
-#: per-op overhead more often; on a 2-core Xeon (1 MiB L2) 1 to 4 MiB measured fastest.
-CHUNK_BYTES = 2 * 1024 * 1024
+#: per-op overhead more often; on a 2-core Xeon (1 MiB L2) 2 to 4 MiB measured fastest.
+CHUNK_BYTES = 4 * 1024 * 1024
 
 
 def supports_fused(model: ANFIS) -> bool:
@@ -120,9 +128,10 @@ class FusedEpoch:
     The Gram sums are formed without the design matrix: entry ``(r P + p, r' P + q)``
     is ``sum_b (wbar_r wbar_r')(x_p x_q)``, one matrix product per chunk of the distinct
     strength pairs ``(S, U, B)`` (:meth:`GridRules.strength_pairs`) with the distinct
-    regressor pairs ``(S, B, P (P + 1) / 2)`` (fixed for the fit), then one gather per
-    epoch (:func:`gram_index`).  For the paper's banks (D = 3, M = 2) that is 27 x 10
-    sums per sample instead of 32 x 32.
+    regressor pairs ``(S, B, P (P + 1) / 2)`` (fixed for the fit; ``x'_p y`` rides along
+    as ``P`` more columns, since ``sum_r' wbar_r' = 1`` gives ``A^T y`` from the same
+    product), then one gather per epoch (:func:`gram_index`).  For the paper's banks
+    (D = 3, M = 2) that is 27 x 14 sums per sample instead of 32 x 33.
     """
 
     def __init__(self, model: ANFIS, x: Tensor, y: Tensor, chunk_size: Optional[int] = None,

@@ -98,12 +98,18 @@ class HybridLearner:
         restore: ``"best"`` (each system keeps its best epoch: validation error when
             validation data are given, otherwise training error, like MATLAB's
             ``chkFIS`` / ``fis``) or ``"last"``.
+        kernel: run :meth:`accumulate` and :meth:`backward_batch` on the training kernel
+            (default ``None``: where the bank has one); ``False``: through autograd.
     """
 
     def __init__(self, model: ANFIS, optimizer: PremiseOptimizer, solver: LinearSolver,
-                 restore: str = "best") -> None:
+                 restore: str = "best", kernel: Optional[bool] = None) -> None:
         if restore not in ("best", "last"):
             raise ValueError(f"expected restore 'best' or 'last', got {restore!r}")
+        if kernel and not supports_fused(model):
+            raise ValueError(f"expected kernel=None or False for mf={model.mf_type!r}: only gbell and gauss "
+                             "MFs on a grid have the training kernel")
+        self.use_kernel = supports_fused(model) if kernel is None else bool(kernel)
         self.model = model
         self.optimizer = optimizer
         self.solver = solver
@@ -126,7 +132,7 @@ class HybridLearner:
     @torch.no_grad()
     def accumulate(self, gram: GramAccumulator, x: Tensor, y: Tensor) -> None:
         """Add one mini-batch ``x (B, D) | (B, S, D)``, ``y (B, S)`` to the Gram sums."""
-        if supports_fused(self.model):
+        if self.use_kernel:
             FusedEpoch(self.model, x, y, keep=False).gram(into=gram)
         else:
             gram.add(self.model.design_matrix_t(x), y)
@@ -189,7 +195,7 @@ class HybridLearner:
     def backward_batch(self, x: Tensor, y: Tensor) -> Tensor:
         """Accumulate ``d SSE / d premises`` for a mini-batch; returns its SSE ``(S,)``
         (float64 on the training kernel, the model dtype through autograd)."""
-        if supports_fused(self.model):
+        if self.use_kernel:
             return FusedEpoch(self.model, x, y, keep=False).backward()
         err = self.model(x) - y  # (B, S)
         sse = (err * err).sum(0)  # (S,)
@@ -377,7 +383,7 @@ def _fit_hybrid(model: ANFIS, x, y, *, epochs, optimizer, lr, scaled, x_val, y_v
             scales = None
         optimizer = make_premise_optimizer(optimizer, params, scales, lr=lr, **kwargs)
     solver = make_solver(solver, ridge, model.consequent.n_params) if isinstance(solver, str) else solver
-    learner = HybridLearner(model, optimizer, solver, restore=restore)
+    learner = HybridLearner(model, optimizer, solver, restore=restore, kernel=kernel)
 
     if batch_size is not None and not isinstance(batch_size, int) and batch_size != "auto":
         raise ValueError(f"expected batch_size an int, None or 'auto', got {batch_size!r}")
@@ -389,12 +395,8 @@ def _fit_hybrid(model: ANFIS, x, y, *, epochs, optimizer, lr, scaled, x_val, y_v
     bar = _progress(epochs, progress)
     start = time.perf_counter()
     fused = x.shape[0] * model.n_systems * model.n_rules <= fused_limit
-    use_kernel = supports_fused(model) if kernel is None else bool(kernel)
-    if use_kernel and not supports_fused(model):
-        raise ValueError(f"expected kernel=None or False for mf={model.mf_type!r}: only gbell and gauss "
-                         "MFs on a grid have the training kernel")
     kernel = None
-    if use_kernel:
+    if learner.use_kernel:
         kernel = FusedEpoch(model, x, y, chunk_size=None if batch_size == "auto" else
                             (x.shape[0] if batch_size is None else batch_size), keep=fused)
     for _ in range(epochs):

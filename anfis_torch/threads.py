@@ -18,9 +18,12 @@ torch``).  So:
 * importing :mod:`anfis_torch` before torch sets ``OMP_WAIT_POLICY=PASSIVE``
   (unless the variable is already set: the user's choice wins);
 * :func:`training_threads` picks the threads of a fit: what the caller asked
-  for; with ``None``, the process setting (``torch.get_num_threads()``) when
-  OpenMP waits passively, and 1 thread when it spins (torch was imported first
-  without the variable), because spinning threads can stall every op;
+  for; with ``None``, 1 thread when OpenMP spins (torch was imported first
+  without the variable), because spinning threads can stall every op, and
+  otherwise the process setting (``torch.get_num_threads()``) capped at the
+  cores that other processes leave free when the fit starts
+  (:func:`free_cores`): beside processes that keep every core busy, a second
+  thread only adds wake-ups (measured 10 to 20 % slower);
 * :func:`intra_op_threads` applies a count for the duration of a fit.
 
 Where torch must be imported first, set ``OMP_WAIT_POLICY=PASSIVE`` in the
@@ -30,11 +33,13 @@ environment (or ``torch.set_num_threads(1)``).
 from __future__ import annotations
 
 import os
+import statistics
 import sys
+import time
 from contextlib import contextmanager
 from typing import Iterator, Mapping, Optional
 
-__all__ = ["openmp_waits_passively", "training_threads", "intra_op_threads"]
+__all__ = ["openmp_waits_passively", "free_cores", "training_threads", "intra_op_threads"]
 
 _TORCH_LOADED_FIRST = "torch" in sys.modules
 if not _TORCH_LOADED_FIRST:
@@ -54,14 +59,50 @@ def openmp_waits_passively(env: Optional[Mapping[str, str]] = None) -> bool:
     return spin.isdigit() and int(spin) <= 10_000  # a few microseconds of spinning at most
 
 
+def _cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
+def _runnable_others() -> Optional[float]:
+    """Runnable tasks other than this one right now (Linux ``/proc/loadavg``), median of a
+    few samples 1 ms apart; ``None`` where that file does not exist."""
+    samples = []
+    for i in range(5):
+        try:
+            with open("/proc/loadavg") as fh:
+                running = int(fh.read().split()[3].split("/")[0])
+        except (OSError, ValueError, IndexError):
+            return None
+        samples.append(running - 1)  # the reader itself is running
+        if i < 4:
+            time.sleep(0.001)
+    return float(statistics.median(samples))
+
+
+def free_cores() -> int:
+    """Cores that other processes leave free now (at least 1): the cores this process may
+    use minus the other runnable tasks (the 1-minute load average where ``/proc/loadavg``
+    does not exist)."""
+    others = _runnable_others()
+    if others is None:
+        others = os.getloadavg()[0] if hasattr(os, "getloadavg") else 0.0
+    return max(1, _cores() - int(round(others)))
+
+
 def training_threads(requested: Optional[int] = None) -> int:
-    """Intra-op threads for a fit: ``requested`` if given (>= 1), else the process setting
-    when OpenMP waits passively and 1 when it spins."""
+    """Intra-op threads for a fit: ``requested`` if given (>= 1); else 1 when OpenMP spins,
+    and otherwise ``torch.get_num_threads()`` capped at :func:`free_cores`."""
     if requested is not None:
         if int(requested) < 1:
             raise ValueError(f"expected threads >= 1 or None, got {requested}")
         return int(requested)
-    return torch.get_num_threads() if openmp_waits_passively() else 1
+    if not openmp_waits_passively():
+        return 1
+    n = torch.get_num_threads()
+    return n if n == 1 else min(n, free_cores())
 
 
 @contextmanager

@@ -15,9 +15,10 @@ thread and with all cores.  Printed beside them:
   that is descheduled loses wall time, not CPU time.
 
 ``--busy`` adds the thread check: each configuration in a fresh process, once
-alone and once beside a busy process (``while True: pass``), 1 thread against
-2 threads with the library's wait policy (``OMP_WAIT_POLICY=PASSIVE``) and with
-OpenMP's spin-waiting (``OMP_WAIT_POLICY=ACTIVE``).  ``--profile`` prints the
+alone and once beside a busy process (``while True: pass``): 1 thread, 2
+threads and the library's default choice with its wait policy
+(``OMP_WAIT_POLICY=PASSIVE``), and 2 threads with OpenMP's spin-waiting
+(``OMP_WAIT_POLICY=ACTIVE``).  ``--profile`` prints the
 torch.profiler table of one batched fit.
 
     python benchmarks/bench_train.py [--repeats 3] [--threads 1 2] [--busy] [--profile]
@@ -94,35 +95,41 @@ def matmul_rate(repeats: int = 7) -> float:
     return flops / best / 1e9
 
 
-def child_fit(threads: int, dtype: str, calls: int) -> None:
-    """One fresh process: ``calls`` batched fits; prints their wall seconds as JSON."""
+def child_fit(threads: str, dtype: str, calls: int) -> None:
+    """One fresh process: ``calls`` batched fits (``threads`` a number or ``default``, the
+    library's choice); prints their wall seconds and the threads used as JSON."""
+    from anfis_torch.threads import training_threads
+
     dt = getattr(torch, dtype)
     x, y = workload(dt)
+    n = None if threads == "default" else int(threads)
     out = []
     for _ in range(calls):
+        used = training_threads(n)
         t = time.perf_counter()
-        batched(x, y, dt, threads)
-        out.append(time.perf_counter() - t)
+        batched(x, y, dt, used)
+        out.append((time.perf_counter() - t, used))
     print(json.dumps(out))
 
 
 def busy_check(calls: int, timeout: float) -> None:
     """1 against 2 threads in fresh processes, alone and beside a busy process."""
-    print(f"\nthread check: float32 batched fit, each row a fresh process ({calls} calls, seconds each)")
-    print(f"{'neighbour':<11}{'wait policy':<13}{'threads':<9}calls")
+    print(f"\nthread check: float32 batched fit, each row a fresh process ({calls} calls: seconds, threads used)")
+    print(f"{'neighbour':<11}{'wait policy':<13}{'threads':<9}{'load':>5}  calls")
     for neighbour in (False, True):
         busy = subprocess.Popen([sys.executable, "-c", "while True: pass"]) if neighbour else None
         try:
             time.sleep(0.5)
-            for policy, threads in (("PASSIVE", 1), ("PASSIVE", 2), ("ACTIVE", 2)):
+            for policy, threads in (("PASSIVE", "1"), ("PASSIVE", "2"), ("PASSIVE", "default"), ("ACTIVE", "2")):
                 env = dict(os.environ, OMP_WAIT_POLICY=policy)
-                cmd = [sys.executable, __file__, "--child-fit", str(threads), "float32", str(calls)]
+                cmd = [sys.executable, __file__, "--child-fit", threads, "float32", str(calls)]
+                load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
                 try:
                     res = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=timeout, check=True)
-                    walls = " ".join(f"{t:.2f}" for t in json.loads(res.stdout.strip().splitlines()[-1]))
+                    walls = "  ".join(f"{t:.2f} s ({n})" for t, n in json.loads(res.stdout.strip().splitlines()[-1]))
                 except subprocess.TimeoutExpired:
                     walls = f"> {timeout:.0f} s in all (killed)"
-                print(f"{'busy' if neighbour else 'none':<11}{policy:<13}{threads:<9}{walls}", flush=True)
+                print(f"{'busy' if neighbour else 'none':<11}{policy:<13}{threads:<9}{load:>5.1f}  {walls}", flush=True)
         finally:
             if busy is not None:
                 busy.kill()
@@ -151,7 +158,7 @@ def main() -> None:
     ap.add_argument("--child-fit", nargs=3, metavar=("THREADS", "DTYPE", "CALLS"), help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child_fit:
-        child_fit(int(args.child_fit[0]), args.child_fit[1], int(args.child_fit[2]))
+        child_fit(args.child_fit[0], args.child_fit[1], int(args.child_fit[2]))
         return
 
     gflop = 2 * N * S * K * K * EPOCHS / 1e9

@@ -145,13 +145,13 @@ def test_lightning_path_methods_use_the_kernel():
         torch.testing.assert_close(p.grad, want, rtol=1e-10, atol=1e-12)
 
 
-@pytest.mark.parametrize("optimizer", ["adam", "jang"])
-def test_fit_with_the_kernel_equals_the_autograd_fit(optimizer):
+@pytest.mark.parametrize("optimizer,fused_limit", [("adam", 50_000_000), ("jang", 50_000_000), ("adam", 0)])
+def test_fit_with_the_kernel_equals_the_autograd_fit(optimizer, fused_limit):
     runs = []
     for kernel in (True, False):
         model, x, y = _bank(3, 3, 2, n=400, seed=3)
-        runs.append((fit_hybrid(model, x, y, epochs=12, optimizer=optimizer, progress=False, kernel=kernel),
-                     model(x).detach()))
+        runs.append((fit_hybrid(model, x, y, epochs=12, optimizer=optimizer, progress=False, kernel=kernel,
+                                batch_size=150, fused_limit=fused_limit), model(x).detach()))
     (h1, y1), (h2, y2) = runs
     torch.testing.assert_close(h1.train_rmse, h2.train_rmse, rtol=1e-9, atol=1e-12)
     torch.testing.assert_close(y1, y2, rtol=0, atol=1e-8)

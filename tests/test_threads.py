@@ -8,7 +8,8 @@ import torch
 
 from anfis_torch import ANFIS
 from anfis_torch.hybrid import fit_hybrid
-from anfis_torch.threads import intra_op_threads, openmp_waits_passively, training_threads
+from anfis_torch import threads
+from anfis_torch.threads import free_cores, intra_op_threads, openmp_waits_passively, training_threads
 
 
 @pytest.mark.parametrize("env,passive", [
@@ -23,9 +24,21 @@ def test_wait_policy_from_the_environment(env, passive):
     assert openmp_waits_passively(env) is passive
 
 
+def test_default_threads_leave_busy_cores_alone(monkeypatch):
+    monkeypatch.setattr(threads, "_ENV_AT_LOAD", {"OMP_WAIT_POLICY": "PASSIVE"})
+    monkeypatch.setattr(threads, "_cores", lambda: 4)
+    with intra_op_threads(4):
+        for others, want in ((0.0, 4), (1.0, 3), (3.0, 1), (9.0, 1)):
+            monkeypatch.setattr(threads, "_runnable_others", lambda o=others: o)
+            assert free_cores() == max(1, 4 - int(others)) and training_threads() == want
+        monkeypatch.setattr(threads, "_ENV_AT_LOAD", {})  # spinning: one thread whatever is free
+        monkeypatch.setattr(threads, "_runnable_others", lambda: 0.0)
+        assert training_threads() == 1
+
+
 def test_importing_the_package_first_sets_the_passive_policy():
     code = ("import os, anfis_torch, torch; from anfis_torch.threads import openmp_waits_passively, training_threads; "
-            "print(os.environ['OMP_WAIT_POLICY'], openmp_waits_passively(), training_threads() == torch.get_num_threads())")
+            "print(os.environ['OMP_WAIT_POLICY'], openmp_waits_passively(), 1 <= training_threads() <= torch.get_num_threads())")
     env = {k: v for k, v in __import__("os").environ.items() if k not in ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT")}
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True).stdout.split()
     assert out == ["PASSIVE", "True", "True"]
