@@ -99,6 +99,8 @@ def training_threads(requested: Optional[int] = None) -> int:
         if int(requested) < 1:
             raise ValueError(f"expected threads >= 1 or None, got {requested}")
         return int(requested)
+    import torch
+
     if not openmp_waits_passively():
         return 1
     n = torch.get_num_threads()
