@@ -14,7 +14,8 @@ from anfis_torch.planning import ANFISPlanner
 from anfis_torch.training.export import PLANNER_FORMAT, export_planner_pt2
 from deploy.planner_file import PT2_FORMAT, PlannerFileError, load_planner
 
-pytestmark = pytest.mark.filterwarnings("error::DeprecationWarning")  # the new path needs no filters
+#: the new path needs no warning filters (pyproject's filter the TorchScript deprecations)
+no_deprecations = pytest.mark.filterwarnings("error::DeprecationWarning")
 
 
 def _planner(dtype=torch.float64) -> ANFISPlanner:
@@ -30,10 +31,12 @@ def _planner(dtype=torch.float64) -> ANFISPlanner:
     return ANFISPlanner([bank(9, k) for k in range(6)], bank(12, 99), True, lo, hi, pp_frame="centroid")
 
 
+@no_deprecations
 def test_formats_agree():
     assert PT2_FORMAT == PLANNER_FORMAT  # deploy cannot import the exporter: one constant each
 
 
+@no_deprecations
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
 def test_loaded_pt2_equals_the_planner(tmp_path, dtype):
     planner = _planner(dtype)
@@ -55,6 +58,7 @@ def test_loaded_pt2_equals_the_planner(tmp_path, dtype):
     loaded.warm_up(0)
 
 
+@no_deprecations
 def test_batch_is_dynamic(tmp_path):
     planner = _planner()
     export_planner_pt2(planner, tmp_path / "planner.pt2")
@@ -69,6 +73,7 @@ def test_batch_is_dynamic(tmp_path):
         assert inside.tolist() == planner.in_range(p).tolist()
 
 
+@no_deprecations
 def test_refusals_name_what_was_expected(tmp_path):
     junk = tmp_path / "junk.pt2"
     junk.write_bytes(b"not a zip")
@@ -92,7 +97,7 @@ def test_refusals_name_what_was_expected(tmp_path):
         load_planner(tmp_path / "old.pt2")
 
 
-@pytest.mark.slow
+@pytest.mark.slow  # no error filter: torch's own Inductor import still uses torch.jit.script_method
 def test_aoti_package_equals_the_planner(tmp_path):
     """AOTInductor packaging (about 40 s of C++ compilation on 2 cores)."""
     planner = _planner()
