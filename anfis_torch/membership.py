@@ -13,7 +13,7 @@ MFs that never vanish (gbell, gauss) also provide the training kernel of
 grades (up to a common factor per input and sample, so that they never all
 underflow) and the pieces of their closed-form premise gradient into buffers,
 and :meth:`MembershipFunction.premise_grads` turns the batch sums of those pieces
-into ``d loss / d parameter`` (Jang 1993, eq. 12-14, for the bell).
+into ``d loss / d parameter`` (the chain rule through the grades, in closed form).
 
 Initialisation follows MATLAB ``genfis`` grid partition from per-input data
 ranges ``[lo, hi]`` with ``w = (hi - lo) / (2 (M - 1))``:
