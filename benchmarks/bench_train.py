@@ -140,11 +140,12 @@ def profile_table() -> None:
     from torch.profiler import ProfilerActivity, profile
 
     x, y = workload(torch.float32)
-    batched(x, y, torch.float32, 1)
-    with profile(activities=[ProfilerActivity.CPU]) as prof:
-        batched(x, y, torch.float32, 1)
-    print("\nprofile of one batched float32 fit, 1 thread (profiler overhead included):")
-    print(prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=15))
+    for kernel, name in ((False, "autograd (before)"), (None, "training kernel (after)")):
+        batched(x, y, torch.float32, 1, kernel=kernel)
+        with profile(activities=[ProfilerActivity.CPU]) as prof:
+            batched(x, y, torch.float32, 1, kernel=kernel)
+        print(f"\nprofile of one batched float32 fit, 1 thread, {name} (profiler overhead included):")
+        print(prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=12, max_name_column_width=28))
 
 
 def main() -> None:

@@ -26,6 +26,7 @@ Two planner files, the same planner:
 
 from __future__ import annotations
 
+import io
 import json
 import shutil
 import tempfile
@@ -100,8 +101,10 @@ def export_planner_pt2(planner: ANFISPlanner, path: Path, aoti: bool = False) ->
     }, indent=1)
 
     def write(tmp: Path) -> None:
-        if not aoti:
-            torch.export.save(program, str(tmp), extra_files={METADATA_NAME: meta})
+        if not aoti:  # through a buffer: torch wants archive names ending in .pt2, tmp's ends in .tmp
+            buf = io.BytesIO()
+            torch.export.save(program, buf, extra_files={METADATA_NAME: meta})
+            tmp.write_bytes(buf.getvalue())
             return
         with tempfile.TemporaryDirectory() as work:  # the packager wants a name ending in .pt2
             package = Path(work) / "planner.pt2"
