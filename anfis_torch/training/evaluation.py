@@ -38,7 +38,7 @@ from ..planning import ANFISPlanner, AnalyticalPlanner, StopReason
 from ..planning.contact import Objects
 
 __all__ = ["IK_NAMES", "NORMAL_NAMES", "PP_NAMES", "Run", "closed_loop", "one_step_errors", "rollout_analytical",
-           "rollout_learned"]
+           "rollout_learned", "tip_turn_per_step"]
 
 PP_NAMES = [f"f{f + 1}_{c}" for f in range(3) for c in "xyz"]
 IK_NAMES = [f"f{f + 1}_q{j + 1}" for f in range(3) for j in range(4)]
@@ -74,6 +74,42 @@ def one_step_errors(planner: ANFISPlanner, p_k: Tensor, p_next: Tensor, q_k: Ten
         ang = torch.rad2deg(torch.acos(cos))
         out["normal"] = {"mean_deg": {f"f{f + 1}": float(ang[:, f].mean()) for f in range(3)},
                          "p90_deg": float(torch.quantile(ang.flatten(), 0.9))}
+    return out
+
+
+@torch.no_grad()
+def tip_turn_per_step(planner: ANFISPlanner, dataset, test_object: str | int) -> Dict[str, dict]:
+    """How far the fingertip triangle turns per step of the object, per axis and object.
+
+    For every sample ``(P_k, P_k+1)`` of ``dataset`` (a :class:`~anfis_torch.data.dataset.Dataset`),
+    the signed turn (deg, in the step's sense) of the best-fit rotation from ``P_k`` to ``P_k+1``
+    about the commanded axis; the object itself turns ``step_deg`` (0.5 deg) per step.
+
+    Returns:
+        ``{"X": {"data": {object: mean deg or None}, "learned_test": mean deg}, ...}``:
+        ``learned_test`` is the learned planner's one-step prediction ``P_k+1`` on the samples of
+        ``test_object`` (``None`` without any).
+    """
+    dtype = planner.input_lower.dtype
+    test = dataset.object_id(test_object)
+    out: Dict[str, dict] = {}
+    for axis, name in enumerate(AXES):
+        data, learned = {}, []
+        for oid, obj in enumerate(dataset.object_names):
+            m = (dataset.object == oid) & (dataset.axis == axis)
+            if not m.any():
+                data[obj] = None
+                continue
+            p_k, p_next = torch.as_tensor(dataset.p_k[m]), torch.as_tensor(dataset.p_next[m])
+            sense = torch.as_tensor(dataset.sense[m]).to(torch.float64)
+            data[obj] = float((rotation_about_axis(p_k, p_next, axis) * sense).mean())
+            if oid == test:
+                for s in (-1, 1):
+                    ms = sense == s
+                    if bool(ms.any()):
+                        nxt, _ = planner(p_k[ms].to(dtype), axis, s)
+                        learned.append(rotation_about_axis(p_k[ms], nxt.double(), axis) * s)
+        out[name] = {"data": data, "learned_test": float(torch.cat(learned).mean()) if learned else None}
     return out
 
 

@@ -38,7 +38,7 @@ from ..planning import ANFISPlanner, AnalyticalPlanner, AnalyticalSettings, Feas
 from ..threads import intra_op_threads
 from .checkpoint import EpochCheckpoint
 from .datamodule import PP_BANKS, RotationDataModule
-from .evaluation import closed_loop, one_step_errors
+from .evaluation import closed_loop, one_step_errors, tip_turn_per_step
 from .export import export_planner, export_planner_pt2, save_banks
 from .figures import (figure_image, plot_joint_trajectories, plot_mf_banks, plot_physics_rotation,
                       plot_predicted_vs_expected, plot_stop_agreement, plot_trajectories)
@@ -46,6 +46,7 @@ from .module import HybridANFISModule
 from .physics import physics_check
 from .progress import EpochProgress, stage_bar
 from .report import write_report_md
+from .stops import calibrate_stops, feasibility_of
 
 __all__ = ["run", "build_planner", "check_config", "validation_objective", "quiet_lightning", "LIGHTNING_NOISE"]
 
@@ -106,6 +107,13 @@ def check_config(cfg: DictConfig) -> None:
     senses = list(cfg.evaluation.senses)
     if not senses or any(s not in (1, -1) for s in senses):
         raise ValueError(f"expected evaluation.senses a non-empty list of +1/-1, got {senses}")
+    cal = cfg.evaluation.get("stop_calibration")
+    if cal is not None:
+        tols, caps = list(cal.get("residual_tol_mm") or []), list(cal.get("cap_deg") or [])
+        if not tols or not caps or not all(isinstance(t, (int, float)) and t > 0 for t in tols) or \
+                not all(isinstance(c, (int, float)) and 0 < c <= 180 for c in caps):
+            raise ValueError("expected evaluation.stop_calibration.residual_tol_mm (mm) > 0 and cap_deg in (0, 180] as "
+                             f"non-empty lists, got {tols} and {caps}")
     ckpt = cfg.get("ckpt_path")
     if ckpt is not None and not Path(str(ckpt)).is_file():
         raise ValueError(f"expected ckpt_path a checkpoint file (e.g. <run>/checkpoints/last.ckpt), got {ckpt!r}, "
@@ -145,6 +153,20 @@ def validation_objective(module: HybridANFISModule, dm: RotationDataModule) -> d
             per_bank[name] = float(((err * err).mean(0).sqrt() / scale).mean())
     return {"value": sum(per_bank.values()) / len(per_bank), "per_bank": per_bank, "skipped": skipped,
             "data": "validation sequences of the training objects"}
+
+
+def _calibrate_stops(planner: ANFISPlanner, hand: AllegroHand, dm: RotationDataModule,
+                     settings: AnalyticalSettings, pcfg: DictConfig, max_angle: list) -> dict:
+    """Choose the learned planner's IK-residual tolerance and fingertip cap on the validation
+    sequences (:mod:`.stops`) and install them in ``planner``; ``evaluation.stop_calibration``
+    null keeps 1 mm and the analytical planner's cap."""
+    cal = pcfg.get("stop_calibration")
+    tols = [float(t) for t in cal.residual_tol_mm] if cal is not None else [1.0]
+    caps = [float(c) for c in cal.cap_deg] if cal is not None else [float(settings.cap_deg)]
+    val = dm.val if cal is not None else None
+    choice = calibrate_stops(planner, hand, val, settings, tols, caps, max_angle, float(pcfg.stop_tol_deg))
+    planner.feasibility = feasibility_of(choice, hand, settings, planner.input_lower.dtype)
+    return choice
 
 
 def _grasps_per_axis(dm: RotationDataModule, max_grasps: int) -> tuple[Dict[int, tuple], Dict[int, list]]:
@@ -211,6 +233,13 @@ def _run(cfg: DictConfig) -> dict:
         callbacks.append(EpochProgress())
     trainer: L.Trainer = hydra.utils.instantiate(cfg.trainer, logger=logger, callbacks=callbacks,
                                                  default_root_dir=str(run_dir), enable_progress_bar=False)
+    cal = cfg.evaluation.get("stop_calibration")
+    if cal is not None:
+        tols, caps = list(cal.get("residual_tol_mm") or []), list(cal.get("cap_deg") or [])
+        if not tols or not caps or not all(isinstance(t, (int, float)) and t > 0 for t in tols) or \
+                not all(isinstance(c, (int, float)) and 0 < c <= 180 for c in caps):
+            raise ValueError("expected evaluation.stop_calibration.residual_tol_mm (mm) > 0 and cap_deg in (0, 180] as "
+                             f"non-empty lists, got {tols} and {caps}")
     ckpt = cfg.get("ckpt_path")
     if ckpt:
         log.info("resuming from %s", ckpt)
@@ -234,16 +263,19 @@ def _run(cfg: DictConfig) -> dict:
     max_angle = [float(pcfg.max_angle_deg[a]) for a in AXES]
     senses = tuple(int(s) for s in pcfg.senses)
     do_physics = cfg.get("physics") is not None and bool(cfg.physics.get("enabled", True))
-    stages = ["planner check", "one-step errors", "closed loop X", "closed loop Y", "closed loop Z",
+    stages = ["stop calibration", "planner check", "one-step errors", "closed loop X", "closed loop Y", "closed loop Z",
               *(["physics"] if do_physics else []), "figures", "files"]
     # the evaluation's ops are small (batch of a few grasps): one intra-op thread (see threads.py)
     with stage_bar(stages, "evaluation", enabled=show) as stage, intra_op_threads(1):
+        stage("stop calibration")  # the learned planner's stop thresholds, on validation sequences only
+        stops = _calibrate_stops(planner, hand, dm, analytical.settings, pcfg, max_angle)
         stage("planner check")
         export_planner(planner, run_dir / "planner.pt", probes=_probes(dm))  # refuses a planner that gives NaN
         export_planner_pt2(planner, run_dir / "planner.pt2", aoti=bool(cfg.get("export_aoti", False)))
         stage("one-step errors")
         one_step = one_step_errors(planner, *(torch.as_tensor(a) for a in
                                               (test.p_k, test.p_next, test.q_k, test.axis, test.sense, test.n_k)))
+        tip_turn = tip_turn_per_step(planner, dm.dataset, dm.test_object)
         loop, runs = {}, {}
         for axis in range(3):
             stage(f"closed loop {AXES[axis]}")
@@ -289,7 +321,9 @@ def _run(cfg: DictConfig) -> dict:
                       "n_fit": int(len(dm.train)), "validation": dm.val_source},
             "objective": validation_objective(module, dm),
             **one_step,
+            "stop_calibration": stops,
             "closed_loop": loop,
+            "tip_turn": tip_turn,
             **({"physics": physics} if physics is not None else {}),
             "train_seconds": train_seconds,
             "planner": "planner.pt",

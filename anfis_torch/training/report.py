@@ -64,6 +64,32 @@ def write_report_md(report: dict, path: Path) -> None:
               "fingertips (FK of its joints) with the analytical planner's at the same step, while both run; "
               "a stop agrees within 1 deg.", "",
               "Figures: `figures/` (`stop_agreement.png`). Planner: `planner.pt` (TorchScript).", ""]
+    cal = report.get("stop_calibration")
+    if cal and cal.get("runs"):
+        lines += [f"The learned planner's stop thresholds were chosen on {cal['runs']} runs of the validation "
+                  f"sequences of the training objects (never the held-out one): IK-residual tolerance "
+                  f"{cal['residual_tol_mm']:g} mm, fingertip cap {cal['cap_deg']:g}°; there "
+                  f"{cal['agreement'] * 100:.0f} % of the stops agreed (mean stop error "
+                  f"{cal['mean_stop_error_deg']:.1f}°) of {len(cal['candidates'])} candidate pairs "
+                  "(`report.json` `stop_calibration`).", ""]
+    rates = report.get("tip_turn")
+    if rates:
+        names = list(next(iter(rates.values()))["data"])
+        test = report["split"]["test_object"]
+        lines += ["### How far the fingertips turn for a 0.5° turn of the object", "",
+                  "The fingertip triangle's turn about the commanded axis per 0.5° step of the object, "
+                  "in the data (the analytical planner, which knows the object), mean over samples; the last "
+                  "column is the learned planner's one-step prediction on the held-out object. With rolling "
+                  "contacts the ratio depends on the object's curvature where the tips touch it; a planner "
+                  "that sees only fingertips must infer it from where the fingertips are, so on an unseen "
+                  "object it is off by about the spread of the training objects' ratios.", "",
+                  "| axis | " + " | ".join(f"{n}{' (held out)' if n == test else ''} °" for n in names)
+                  + " | learned on the held-out object ° |",
+                  "|---|" + "---|" * (len(names) + 1)]
+        for axis, r in rates.items():
+            lines.append(f"| {axis} | " + " | ".join(_cell(r["data"][n], "{:.3f}") for n in names)
+                         + f" | {_cell(r['learned_test'], '{:.3f}')} |")
+        lines.append("")
     if "physics" in report:
         lines += physics_md(report["physics"])
     write_text(path, "\n".join(lines))
