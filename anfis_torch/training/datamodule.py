@@ -37,6 +37,8 @@ from ..distributed import ShardSampler, rank_and_world
 from ..data.clean import CLEANING, DEFAULT_CLEANING, apply_cleaning
 from ..data.dataset import Dataset, DatasetFormatError, load_dataset, split_leave_one_object_out
 from ..data.generate import GeneratorSettings, generate_dataset
+from ..data.ik_workspace import jittered_ik_samples
+from ..hand import AllegroHand, IKSettings
 from ..geometry import AXES
 from ..planning import pp_origin
 
@@ -186,13 +188,18 @@ class RotationDataModule(L.LightningDataModule):
             replacing them breaks ``FK(q) = p`` in those samples.
         pp_residual: PP targets are ``P_k+1 - P_k``.
         pp_frame: frame of the PP inputs: ``palm``, ``centroid`` or ``thumb``.
+        ik_jitter_copies: the IK bank also fits this many jittered copies of every training
+            fingertip, solved by the project IK (:mod:`anfis_torch.data.ik_workspace`; hand
+            kinematics, no object); 0: the rotation samples alone (the paper).
+        ik_jitter_mm: standard deviation of the jitter per coordinate (mm).
         chunk: samples per chunk for the streamed passes.
         dtype: ``"float64"`` or ``"float32"``.
     """
 
     def __init__(self, test_object: str | int = "box", path: Optional[str] = None,
                  cache_dir: str = "data_cache", seed: int = 0, sequences_per_axis: int = 5,
-                 val_source: str = "sequences", val_fraction: float = 0.2, clean: str = DEFAULT_CLEANING, pp_residual: bool = True, pp_frame: str = "centroid", chunk: int = 2048,
+                 val_source: str = "sequences", val_fraction: float = 0.2, clean: str = DEFAULT_CLEANING, pp_residual: bool = True, pp_frame: str = "centroid",
+                 ik_jitter_copies: int = 2, ik_jitter_mm: float = 5.0, chunk: int = 2048,
                  dtype: str = "float64") -> None:
         super().__init__()
         if val_source not in ("sequences", "none"):
@@ -200,6 +207,11 @@ class RotationDataModule(L.LightningDataModule):
                              "the held-out object never validates")
         if not 0.0 <= val_fraction < 1.0:
             raise ValueError(f"expected 0 <= val_fraction < 1, got {val_fraction}")
+        if int(ik_jitter_copies) != ik_jitter_copies or ik_jitter_copies < 0 or not ik_jitter_mm >= 0:
+            raise ValueError(f"expected ik_jitter_copies an integer >= 0 and ik_jitter_mm >= 0, got "
+                             f"{ik_jitter_copies!r} and {ik_jitter_mm!r}")
+        self.ik_jitter_copies = int(ik_jitter_copies)
+        self.ik_jitter_mm = float(ik_jitter_mm)
         self.test_object = test_object
         self.path = path
         self.cache_dir = cache_dir
@@ -226,9 +238,22 @@ class RotationDataModule(L.LightningDataModule):
                                                              self.sequences_per_axis, self.clean)
         train_all, self.test = split_leave_one_object_out(self.dataset, self.test_object)
         self.train, self.val = self._split_val(train_all)
-        self.arrays = {split: self._tensors(bank_arrays(ds, self.pp_residual, self.pp_frame))
-                       for split, ds in (("train", self.train), ("val", self.val), ("test", self.test))
-                       if ds is not None and len(ds)}
+        arrays = {split: bank_arrays(ds, self.pp_residual, self.pp_frame)
+                  for split, ds in (("train", self.train), ("val", self.val), ("test", self.test))
+                  if ds is not None and len(ds)}
+        if self.ik_jitter_copies and "train" in arrays:
+            x, y = arrays["train"]["ik"]
+            p, q = self._jittered_ik()
+            arrays["train"]["ik"] = (np.concatenate([x, p[:, _IK_FINGER]]), np.concatenate([y, q.reshape(len(q), 12)]))
+        self.arrays = {split: self._tensors(a) for split, a in arrays.items()}
+
+    def _jittered_ik(self) -> Tuple[np.ndarray, np.ndarray]:
+        """Jittered training fingertips and their IK joints (:func:`jittered_ik_samples`), with the
+        IK settings of the planner that made the data set."""
+        ik = self.dataset.metadata.get("settings", {}).get("planner", {}).get("ik")
+        settings = IKSettings(**ik) if ik else None
+        return jittered_ik_samples(AllegroHand(dtype=torch.float64), self.train.p_k, self.train.q_k,
+                                   self.ik_jitter_copies, self.ik_jitter_mm / 1000.0, self.seed, settings)
 
     def _split_val(self, ds: Dataset) -> Tuple[Dataset, Optional[Dataset]]:
         if self.val_source == "none" or self.val_fraction == 0:

@@ -4,7 +4,7 @@ The two processes are started the way ``torchrun`` starts them (``LOCAL_RANK`` s
 process group made before the trainer), by :func:`anfis_torch.distributed.run_local`, and
 each builds the same trainer from ``configs/trainer/ddp.yaml``; the reference is the same
 config on one process (``trainer=default``).  Chunks of 128 samples give the ranks
-shares of different sizes (``ik``: 4 and 3 chunks) and banks where rank 1 has no
+shares of different sizes (``normal``: 4 and 3 chunks) and banks where rank 1 has no
 chunk at all (``pp_x_neg``: one chunk), which must still take part in every sum.
 
 The two ranks add their sums in another order than one process does, and the IK bank's
@@ -42,7 +42,7 @@ def _check_shares(cache):
     dm = instantiate(compose_train(OVERRIDES + [f"run_dir={cache}", f"data.cache_dir={cache}"]).data)
     dm.setup("fit")
     n = {k: -(-len(x) // 128) for k, (x, _) in dm.arrays["train"].items()}  # chunks per bank
-    assert n["ik"] % 2 == 1 and n["pp_x_neg"] == 1, n  # uneven shares; rank 1 without a chunk
+    assert n["normal"] % 2 == 1 and n["pp_x_neg"] == 1, n  # uneven shares; rank 1 without a chunk
 
 
 @pytest.mark.filterwarnings("ignore:You called `self.log")
