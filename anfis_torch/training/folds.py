@@ -56,6 +56,11 @@ def summarize_folds(reports: Sequence[dict]) -> tuple[dict, str]:
                 "limit_violations": cl["limit_violations"],
                 "reached_deg": cl["reached_deg"], "reference_reached_deg": rep["closed_loop"][axis]["analytical"]["reached_deg"],
             }
+            turn = rep.get("tip_turn", {}).get(axis)
+            if turn is not None:  # fingertip turn per 0.5 deg object step: this object's, the others', learned
+                others = [v for k, v in turn["data"].items() if k != obj and v is not None]
+                row.update(tip_turn_data=turn["data"].get(obj), tip_turn_learned=turn["learned_test"],
+                           tip_turn_training=[min(others), max(others)] if others else None)
             for planner in ("analytical", "anfis"):
                 m = ph.get(axis, {}).get(planner)
                 if m is None:
@@ -106,6 +111,23 @@ def _markdown(rows: list[dict], goals: dict) -> str:
         lines.append(f"| {r['object']} | {r['axis']} | {r['ik_mse_rad2']:.2e} | {r['reference_reached_deg']:.1f} | "
                      f"{r['reached_deg']:.1f} | {r['stop_agreement'] * 100:.0f} % of {r['runs']} | "
                      f"{r['rotation_error_deg']:.2f} | {r['grasp_distortion_mm']:.2f} | {r['limit_violations']} |")
+    turns = [r for r in rows if r.get("tip_turn_data") is not None]
+    if turns:
+        lines += ["", "## How far the fingertips turn per 0.5° of the object", "",
+                  "The fingertip triangle's turn about the commanded axis per 0.5° step of the object, mean over the "
+                  "data (the analytical planner, which knows the object), for the held-out object and the range of "
+                  "the three training objects, and the learned planner's one-step prediction on the held-out object. "
+                  "With rolling contacts it depends on the object's curvature where the tips touch it; the learned "
+                  "planner sees only fingertips, so where the held-out object lies outside the training objects' range "
+                  "its fingertips turn the object by the wrong amount, step after step.", "",
+                  "| held out | axis | held-out object ° | training objects ° | learned ° | learned / held-out |",
+                  "|---|---|---|---|---|---|"]
+        for r in turns:
+            tr = r.get("tip_turn_training")
+            rel = None if r["tip_turn_learned"] is None or not r["tip_turn_data"] else r["tip_turn_learned"] / r["tip_turn_data"]
+            lines.append(f"| {r['object']} | {r['axis']} | {r['tip_turn_data']:.3f} | "
+                         f"{'–' if tr is None else f'{tr[0]:.3f}–{tr[1]:.3f}'} | {_f(r['tip_turn_learned'], '{:.3f}')} | "
+                         f"{_f(rel)} |")
     mus = sorted({k.split("_mu")[1] for r in rows for k in r if "_ratio_mu" in k})
     head = "| held out | axis | analytical ratio | ANFIS ratio | " + "".join(
         f"analytical / ANFIS at μ {mu} | " for mu in mus) + "dropped (analytical / ANFIS) | off-axis ° (analytical / ANFIS) |"

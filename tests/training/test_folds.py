@@ -44,3 +44,20 @@ def test_goals_are_counted_over_the_folds(tmp_path):
     assert (tmp_path / "stop_agreement.png").stat().st_size > 10_000
     assert "stop_agreement.png" in (tmp_path / "summary.md").read_text()
     assert json.loads((tmp_path / "summary.json").read_text())["goals"]["stop_agreement"] == pytest.approx(0.5)
+
+
+def test_the_fingertip_turn_table_sets_each_held_out_object_beside_the_others():
+    turn = {"data": {"sphere": 0.26, "cylinder": 0.39, "box": 0.41, "egg": 0.31}}
+    reports = []
+    for obj, learned in (("sphere", 0.39), ("box", 0.33)):
+        rep = _report(obj, [True], 1.0)
+        rep["tip_turn"] = {a: dict(turn, learned_test=learned) for a in "XYZ"}
+        reports.append(rep)
+    data, md = summarize_folds(reports)
+    sphere_z = next(r for r in data["rows"] if r["object"] == "sphere" and r["axis"] == "Z")
+    assert sphere_z["tip_turn_data"] == 0.26 and sphere_z["tip_turn_training"] == [0.31, 0.41]
+    assert "| sphere | Z | 0.260 | 0.310–0.410 | 0.390 | 1.50 |" in md
+    assert "| box | X | 0.410 | 0.260–0.390 | 0.330 | 0.80 |" in md
+    assert "fingertips turn per 0.5°" in md
+    # reports without the table (older runs) still summarise
+    assert "fingertips turn" not in summarize_folds([_report("egg", [True], 1.0)])[1]
