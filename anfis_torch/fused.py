@@ -63,6 +63,7 @@ from typing import List, Optional, Tuple
 import torch
 from torch import Tensor
 
+from . import native as native_lib
 from .lse import GramAccumulator
 from .membership import GaussMF
 from .model import ANFIS
@@ -207,6 +208,13 @@ class FusedEpoch:
         chunk_size: samples per chunk (default :func:`default_chunk_size`).
         keep: carry ``wbar`` and the gradient pieces from pass 1 to pass 2 in buffers
             (about ``N * S * (R + D*M*K)`` numbers); ``False`` recomputes them in pass 2.
+            (The native kernel always recomputes them; ``keep=True`` still checks that
+            :meth:`backward` follows a :meth:`gram` at the same premises.)
+        native: run both passes in C (:mod:`anfis_torch.native`): default ``None`` where
+            the bank qualifies (:func:`~anfis_torch.native.supports_native`) and the library
+            builds or loads (else the torch kernel, the reason logged once); ``False``: the
+            torch kernel; ``True``: the C kernel or a ``RuntimeError`` saying why not.
+            :attr:`native` holds the library in use (``None``: the torch kernel).
 
     Use: ``gram = fe.gram()``, solve (install ``theta``), then ``sse = fe.backward()``,
     which adds ``d SSE / d p`` to ``p.grad`` of every premise parameter.
@@ -221,11 +229,29 @@ class FusedEpoch:
     """
 
     def __init__(self, model: ANFIS, x: Tensor, y: Tensor, chunk_size: Optional[int] = None,
-                 keep: bool = True) -> None:
+                 keep: bool = True, native: Optional[bool] = None) -> None:
         if not supports_fused(model):
             raise ValueError("expected a bank with gbell or gauss MFs, the product T-norm and no NOT antecedents, "
                              f"got mf={model.mf_type!r}, tnorm={model.tnorm!r}, NOT={model.rules.has_not}")
         self.model = model
+        self.keep = keep
+        self._kept_versions: Optional[List[int]] = None  # premise versions pass 1 saw (keep=True)
+        self.native: Optional[native_lib.NativeLibrary] = None
+        if native is not False:
+            if native_lib.supports_native(model):
+                self.native = native_lib.load()
+                if self.native is None and native:
+                    raise RuntimeError(f"expected the native kernel for native=True, got none: "
+                                       f"{native_lib.unavailable_reason()}")
+            elif native:
+                raise RuntimeError("expected a bank the native kernel covers for native=True (gbell MFs on a "
+                                   "full grid with one MF count, product T-norm, order 0 or 1, float32/float64 "
+                                   f"on the CPU), got mf={model.mf_type!r}, rules={type(model.rules).__name__}, "
+                                   f"order={model.order}, {model.consequent.theta.dtype} on "
+                                   f"{model.consequent.theta.device}")
+        if self.native is not None:
+            self._init_native(x, y)
+            return
         n = x.shape[0]
         bc = default_chunk_size(model, n) if chunk_size is None else max(1, min(int(chunk_size), n))
         n_chunks = -(-n // bc)
@@ -257,7 +283,6 @@ class FusedEpoch:
                 self.regressors.append(xa.transpose(1, 2).contiguous())
                 self.reg_pairs.append(torch.cat([xa[:, :, pf] * xa[:, :, ps], xa * yt.unsqueeze(-1)], 2))
             self.yty = (yt_all.to(torch.float64) ** 2).sum(1)  # (S,), the same every epoch
-        self.keep = keep
         # what pass 1 hands to pass 2: one buffer per chunk, or (keep=False) one per chunk size
         sizes = [xt.shape[2] for xt in self.xt]
         keys = list(range(len(sizes))) if keep else sizes
@@ -280,7 +305,48 @@ class FusedEpoch:
         self.basis = regressor_basis(model).to(torch.float64)  # (S, RP, RP)
         self.block = _rule_basis(model).to(torch.float64)  # (S, P, P): T = I_R (x) block
         self.index = gram_index(model)  # (RP, RP)
-        self._kept_versions: Optional[List[int]] = None  # premise versions pass 1 saw (keep=True)
+
+    def _init_native(self, x: Tensor, y: Tensor) -> None:
+        """The native kernel's layout: all samples at once, ``x (S, D, N)`` and ``y (S, N)``
+        contiguous, the centring ``mid, half (S, D)``; the C code blocks the samples itself."""
+        m = self.model
+        ref = m.consequent.theta
+        self.n = x.shape[0]
+        with torch.no_grad():
+            self.x_native = m._transpose_input(x).contiguous()  # (S, D, N)
+            self.y_native = y.t().contiguous()  # (S, N)
+            self.yty = (self.y_native.to(torch.float64) ** 2).sum(1)  # (S,)
+            mid, half = _centring(m)
+            self.mid, self.half = mid.to(ref.dtype).contiguous(), half.to(ref.dtype).contiguous()
+            # the fixed regressor pairs (S, N, NPP), as the torch path's reg_pairs, zero padded to a
+            # multiple of 64 bytes (the C code's vector width)
+            p = m.consequent.n_params
+            pf, ps, _ = symmetric_pairs(p)
+            xa = torch.ones(m.n_systems, self.n, p, dtype=ref.dtype)  # (S, N, P)
+            if m.order == 1:
+                xa[:, :, :-1] = ((self.x_native - self.mid.unsqueeze(-1)) / self.half.unsqueeze(-1)).transpose(1, 2)
+            n_pairs = pf.numel() + p
+            lanes = 64 // ref.element_size()
+            self.reg_native = torch.zeros(m.n_systems, self.n, -(-n_pairs // lanes) * lanes, dtype=ref.dtype)
+            torch.mul(xa[:, :, pf], xa[:, :, ps], out=self.reg_native[:, :, :pf.numel()])
+            torch.mul(xa, self.y_native.unsqueeze(-1), out=self.reg_native[:, :, pf.numel():n_pairs])
+        self.xt, self.yt = [self.x_native], [self.y_native]  # one "chunk": the C code blocks it
+        self.n_reg = pf.numel()
+        self.basis = regressor_basis(m).to(torch.float64)  # (S, RP, RP)
+        self.block = _rule_basis(m).to(torch.float64)  # (S, P, P)
+        self.index = gram_index(m)  # (RP, RP)
+        self.quadratic = None
+
+    def _native_args(self) -> Tuple:
+        """The arguments both C passes share: sizes, data, premises (contiguous), centring, floor mask."""
+        m = self.model
+        mf = m.membership
+        a, b, c = (t.detach().contiguous() for t in (mf.a, mf.b, mf.c))
+        self._hold = (a, b, c)  # alive until the call returns
+        mask = int(bool(b.min() < 1.0))  # as GBellMF.training_grades: s / t masked where t^2 is floored
+        return (m.n_systems, m.n_inputs, m.n_mfs, m.consequent.n_params, self.n,
+                self.x_native.data_ptr(), self.y_native.data_ptr(), a.data_ptr(), b.data_ptr(), c.data_ptr(),
+                self.mid.data_ptr(), self.half.data_ptr(), mask)
 
     @property
     def n_chunks(self) -> int:
@@ -313,7 +379,11 @@ class FusedEpoch:
                                 dtype=torch.float64, device=dev)  # (S, U, P(P+1)/2 + P)
         if self.quadratic is not None:
             self.quadratic.update()
-        for i in range(self.n_chunks):
+        if self.native is not None:
+            if self.native.gram(self.x_native.dtype)(*self._native_args(), self.reg_native.data_ptr(),
+                                                       pair_sums.data_ptr()) != 0:
+                raise MemoryError("native kernel: out of memory for its block buffers")
+        for i in range(0 if self.native is not None else self.n_chunks):
             nu, wbar, _ = self._strengths(i)
             _, mf_pairs, pairs = self._scratch1[wbar.shape[2]]
             m.rules.strength_pairs(nu if m.rules.uses_nu else wbar, mf_pairs, pairs)  # (S, U, B)
@@ -356,6 +426,13 @@ class FusedEpoch:
         # consequents in the centred basis: f_r = theta_r . [x, 1] = theta'_r . [x', 1]
         theta_c = (self.basis @ ref.detach().reshape(s, -1, 1).to(torch.float64))  # (S, RP, 1)
         theta_c = theta_c.reshape(ref.shape).to(ref.dtype)  # (S, R, P)
+        if self.native is not None:
+            sums64 = torch.zeros(s, d, mm, k, dtype=torch.float64)
+            theta_c = theta_c.contiguous()
+            if self.native.backward(ref.dtype)(*self._native_args(), theta_c.data_ptr(), sse.data_ptr(),
+                                               sums64.data_ptr()) != 0:
+                raise MemoryError("native kernel: out of memory for its block buffers")
+            return self._add_grads(sse, sums64.to(ref.dtype))
         quad = self.quadratic
         if quad is not None:
             if not self.keep:
@@ -386,6 +463,11 @@ class FusedEpoch:
         sse /= 4.0  # (2 e)^2 = 4 e^2, exactly
         if quad is not None:
             sums = quad.premise_sums(g_sums, g0).to(ref.dtype)  # (S, D, R, 2)
+        return self._add_grads(sse, sums)
+
+    def _add_grads(self, sse: Tensor, sums: Tensor) -> Tensor:
+        """Premise gradients from the premise sums ``(S, D, M, K)``, added to ``p.grad``; returns ``sse``."""
+        m = self.model
         grads = m.membership.premise_grads(sums)
         for p, g in zip(m.premise_parameters(), grads):
             if p.grad is None:

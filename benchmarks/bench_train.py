@@ -9,6 +9,10 @@ thread and with all cores.  Printed beside them:
   Gram product's own shape (``(S, B, R*P)^T (S, B, R*P)``, one thread), and the
   time the 30 epochs' Gram sums ``2 N S (R P)^2`` would take at that rate (the
   one part of an epoch no method skips; the rest is elementwise work);
+* the native kernel (C, :mod:`anfis_torch.native`) beside the torch kernel
+  (``ANFIS_NATIVE=0``), each row its own batched fit and loop, and the time to
+  build the native library (a fresh cache, in a fresh process) against loading
+  it from the cache (another fresh process);
 * the autograd path (``kernel=False``, the code before the training kernel) at
   one thread, for the before/after ratio;
 * CPU seconds beside wall seconds: the machine may be shared, and a process
@@ -112,6 +116,45 @@ def matmul_rate(repeats: int = 7, dtype: torch.dtype = torch.float32, device: st
     return flops / best / 1e9
 
 
+def native_build_times() -> str:
+    """Seconds to build the native library into an empty cache, then to load it from there,
+    each in a fresh process (what the first and every later process pay)."""
+    import tempfile
+
+    code = ("import time; t = time.perf_counter(); import anfis_torch.native as n; lib = n.load(); "
+            "print('none' if lib is None else f'{time.perf_counter() - t:.3f} {lib.built} {lib.variant}', "
+            "n.unavailable_reason())")
+    with tempfile.TemporaryDirectory() as cache:
+        env = dict(os.environ, ANFIS_CACHE=cache, ANFIS_NATIVE="1")
+        out = []
+        for _ in range(2):
+            res = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=600)
+            out.append(res.stdout.split())
+    if out[0][0] == "none":
+        return "native kernel unavailable: " + " ".join(out[0][1:])
+    (t1, b1, var), (t2, b2, _) = out[0][:3], out[1][:3]
+    return (f"native library ({var}): first build {float(t1):.2f} s (built={b1}), cached load "
+            f"{float(t2) * 1e3:.0f} ms (built={b2}), each timed from the module import in a fresh process")
+
+
+class kernel_switch:
+    """``ANFIS_NATIVE`` set for the block: ``True`` the native kernel (where it loads), ``False`` the
+    torch kernel."""
+
+    def __init__(self, on: bool) -> None:
+        self.on = on
+
+    def __enter__(self):
+        self.old = os.environ.get("ANFIS_NATIVE")
+        os.environ["ANFIS_NATIVE"] = "1" if self.on else "0"
+
+    def __exit__(self, *exc):
+        if self.old is None:
+            os.environ.pop("ANFIS_NATIVE", None)
+        else:
+            os.environ["ANFIS_NATIVE"] = self.old
+
+
 def child_fit(threads: str, dtype: str, calls: int) -> None:
     """One fresh process: ``calls`` batched fits (``threads`` a number or ``default``, the
     library's choice); prints their wall seconds and the threads used as JSON."""
@@ -201,23 +244,38 @@ def main() -> None:
     where = "on 1 thread" if torch.device(dev).type == "cpu" else f"on {dev}"
     print(f"matmul limit: batched float32 matmul {rate:.0f} GFLOP/s {where}; the {EPOCHS} epochs' Gram "
           f"sums (2 N S (RP)^2 = {gflop:.1f} GFLOP) take {limit:.3f} s at that rate")
-    print(f"{'threads':<8}{'dtype':<9}{'batched s':>10}{'cpu s':>8}{'x limit':>9}{'loop s':>8}{'ratio':>8}"
-          f"{'max |dRMSE|':>13}")
+    if torch.device(dev).type == "cpu":
+        print(native_build_times())
+        from anfis_torch import native
+
+        kernels = [True, False] if native.load() is not None else [False]
+    else:
+        kernels = [False]
+    print(f"{'threads':<8}{'dtype':<9}{'kernel':<8}{'batched s':>10}{'cpu s':>8}{'x limit':>9}{'loop s':>8}"
+          f"{'loop cpu':>9}{'ratio':>8}{'max |dRMSE|':>13}{'load':>6}")
     rmse = {}
     for threads, dtype in [(t, d) for t in dict.fromkeys(args.threads) for d in (torch.float32, torch.float64)]:
         x, y = workload(dtype, dev)
-        batched(x, y, dtype, threads)  # warm-up
-        tb, cb, hb = timed(lambda: batched(x, y, dtype, threads), args.repeats, dev)
-        tl, _, hl = timed(lambda: looped(x, y, dtype, threads), args.repeats, dev)
-        rmse[dtype] = hb.train_rmse
-        loop_rmse = torch.stack([h.train_rmse[:, 0] for h in hl], 1)
-        diff = float((hb.train_rmse - loop_rmse).abs().max())
-        name = str(dtype).replace("torch.", "")
-        print(f"{threads:<8}{name:<9}{tb:>10.3f}{cb:>8.3f}{tb / limit:>8.1f}x{tl:>8.3f}{tl / tb:>7.1f}x{diff:>13.2e}",
-              flush=True)
-    drift = float((rmse[torch.float32].double() - rmse[torch.float64]).abs().max())
-    print(f"float32 against float64 training RMSE, all epochs and systems: max |d| = {drift:.2e} "
-          f"(RMSE about {float(rmse[torch.float64][-1].mean()):.3f})")
+        for on in kernels:
+            with kernel_switch(on):
+                batched(x, y, dtype, threads)  # warm-up
+                tb, cb, hb = timed(lambda: batched(x, y, dtype, threads), args.repeats, dev)
+                tl, cl, hl = timed(lambda: looped(x, y, dtype, threads), args.repeats, dev)
+            rmse[dtype, on] = hb.train_rmse
+            loop_rmse = torch.stack([h.train_rmse[:, 0] for h in hl], 1)
+            diff = float((hb.train_rmse - loop_rmse).abs().max())
+            name = str(dtype).replace("torch.", "")
+            load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+            print(f"{threads:<8}{name:<9}{'native' if on else 'torch':<8}{tb:>10.3f}{cb:>8.3f}{tb / limit:>8.1f}x"
+                  f"{tl:>8.3f}{cl:>9.3f}{tl / tb:>7.1f}x{diff:>13.2e}{load:>6.1f}", flush=True)
+    on = kernels[0]
+    drift = float((rmse[torch.float32, on].double() - rmse[torch.float64, on]).abs().max())
+    print(f"float32 against float64 training RMSE ({'native' if on else 'torch'} kernel), all epochs and systems: "
+          f"max |d| = {drift:.2e} (RMSE about {float(rmse[torch.float64, on][-1].mean()):.3f})")
+    if len(kernels) == 2:
+        for dtype in (torch.float32, torch.float64):
+            d = float((rmse[dtype, True].double() - rmse[dtype, False].double()).abs().max())
+            print(f"native against torch kernel, {str(dtype).replace('torch.', '')} training RMSE: max |d| = {d:.2e}")
 
     print(f"\nbefore the training kernel (autograd, kernel=False), batched, {where}:")
     for dtype in (torch.float32, torch.float64):

@@ -114,7 +114,7 @@ def test_strengths_match_the_log_domain_forward_far_from_the_data():
     # inputs 1e6 widths away: the grades of every MF underflow, the shifted ones do not
     model, x, _ = _bank(2, 3, 2, offset=0.05)
     far = torch.cat([x[:5], x[:5] + 1e3, x[:5] - 1e5])  # (15, S, D)
-    fe = FusedEpoch(model, far, torch.zeros(15, 2, dtype=far.dtype), chunk_size=15)
+    fe = FusedEpoch(model, far, torch.zeros(15, 2, dtype=far.dtype), chunk_size=15, native=False)
     nu, wbar, _ = fe._strengths(0)
     want = model.normalized_firing(far).permute(1, 2, 0)  # (S, R, B)
     torch.testing.assert_close(wbar, want, rtol=0, atol=1e-12)

@@ -70,6 +70,8 @@ def test_wheel_carries_urdf_configs_and_every_module(wheel):
     assert "anfis_torch/urdf/allegro_hand_right/allegro_hand_right.urdf" in names
     assert "anfis_torch/urdf/allegro_hand_right/README.md" in names
     assert "anfis_torch/configs/train.yaml" in names and "anfis_torch/configs/deploy/deploy.yaml" in names
+    # the native training kernel's C source (anfis_torch/native.py builds it at first use)
+    assert {"anfis_torch/native_epoch.c", "anfis_torch/native_epoch.inc"} <= names
     for pattern in ("*.yaml", "*.urdf"):
         missing = _sources(pattern) - names
         assert not missing, f"expected every {pattern} in the wheel, missing {sorted(missing)}"

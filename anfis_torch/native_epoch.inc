@@ -1,0 +1,332 @@
+/* One type's kernels: included by native_epoch.c with REAL, TSFX, EXP and LOG defined.
+ * Buffers of a block are rows of BT samples: row k of a (K, BT) buffer starts at k * BT. */
+
+#define F(name) ANFIS_CAT(name, TSFX)
+/* one vector of the Gram product's register tile (64 bytes: 16 floats or 8 doubles) */
+typedef REAL F(vec) __attribute__((vector_size(64)));
+#define VW ((int)(64 / sizeof(REAL)))
+
+/* inputs xb (D, BT) and targets yb (BT,) of samples n0 .. n0 + nb - 1 of one system; the rest
+ * of the block repeats the last sample (finite values, masked out by the callers) */
+static void F(load_block)(int D, long N, long n0, int nb, const REAL *xs, const REAL *ys,
+                          REAL *xb, REAL *yb) {
+    for (int d = 0; d < D; d++) {
+        const REAL *src = xs + (long)d * N + n0;
+        REAL *dst = xb + d * BT;
+        memcpy(dst, src, sizeof(REAL) * nb);
+        for (int b = nb; b < BT; b++) dst[b] = src[nb - 1];
+    }
+    memcpy(yb, ys + n0, sizeof(REAL) * nb);
+    for (int b = nb; b < BT; b++) yb[b] = ys[n0 + nb - 1];
+}
+
+/* Grades of one block, as GBellMF.training_grades: t = x / a - c / a, t2 = max(t^2, 1e-30),
+ * z = b log t2, mu = 1 / (1 + e^(z - shift)), shift = max(min_m z - 60, 0) per input and
+ * sample; nu (D*M, BT) = each input's grades over their sum.  With pieces (D*M*3, BT): the
+ * gradient pieces [s, s log t2, s / t] (s = 1 - mu; s / t = 0 where t2 was floored and
+ * mask_floor is set). */
+static void F(grades)(int D, int M, const REAL *ia, const REAL *cia, const REAL *bb, int mask_floor,
+                      const REAL *xb, REAL *t, REAL *t2, REAL *lt, REAL *z, REAL *sh, REAL *mu,
+                      REAL *nu, REAL *pieces) {
+    const REAL floor_t2 = (REAL)1e-30;
+    for (int d = 0; d < D; d++) {
+        const REAL *xd = xb + d * BT;
+        for (int m = 0; m < M; m++) {
+            int k = d * M + m;
+            REAL *tk = t + k * BT, *qk = t2 + k * BT, *lk = lt + k * BT, *zk = z + k * BT;
+            const REAL iak = ia[k], ck = cia[k], bk = bb[k];
+            for (int b = 0; b < BT; b++) {
+                REAL tv = xd[b] * iak - ck;
+                REAL q = tv * tv;
+                q = q < floor_t2 ? floor_t2 : q;
+                REAL l = LOG(q);
+                tk[b] = tv;
+                qk[b] = q;
+                lk[b] = l;
+                zk[b] = l * bk;
+            }
+        }
+        const REAL *z0 = z + d * M * BT;
+        for (int b = 0; b < BT; b++) sh[b] = z0[b];
+        for (int m = 1; m < M; m++) {
+            const REAL *zm = z0 + m * BT;
+            for (int b = 0; b < BT; b++) sh[b] = zm[b] < sh[b] ? zm[b] : sh[b];
+        }
+        for (int b = 0; b < BT; b++) {
+            REAL v = sh[b] - (REAL)60;
+            sh[b] = v > 0 ? v : (REAL)0;
+        }
+        for (int m = 0; m < M; m++) {
+            const REAL *zk = z0 + m * BT;
+            REAL *uk = mu + (d * M + m) * BT;
+            for (int b = 0; b < BT; b++) uk[b] = (REAL)1 / (EXP(zk[b] - sh[b]) + (REAL)1);
+        }
+        REAL *tot = sh; /* the shift is spent: its row holds the totals now */
+        const REAL *u0 = mu + d * M * BT;
+        for (int b = 0; b < BT; b++) tot[b] = u0[b];
+        for (int m = 1; m < M; m++) {
+            const REAL *um = u0 + m * BT;
+            for (int b = 0; b < BT; b++) tot[b] = tot[b] + um[b];
+        }
+        for (int m = 0; m < M; m++) {
+            const REAL *um = u0 + m * BT;
+            REAL *nm = nu + (d * M + m) * BT;
+            for (int b = 0; b < BT; b++) nm[b] = um[b] / tot[b];
+        }
+    }
+    if (!pieces) return;
+    for (int k = 0; k < D * M; k++) {
+        const REAL *uk = mu + k * BT, *tk = t + k * BT, *qk = t2 + k * BT, *lk = lt + k * BT;
+        REAL *p0 = pieces + (3 * k) * BT, *p1 = p0 + BT, *p2 = p1 + BT;
+        for (int b = 0; b < BT; b++) {
+            REAL s = (REAL)1 - uk[b];
+            REAL si = tk[b] / qk[b] * s;
+            p0[b] = s;
+            p1[b] = lk[b] * s;
+            p2[b] = (mask_floor && tk[b] * tk[b] < floor_t2) ? (REAL)0 : si;
+        }
+    }
+}
+
+/* Products over the inputs of one row of each input's Q factors, fac (D*Q, BT) -> out
+ * (Q^D, BT), MATLAB order (the last input fastest), multiplied left to right as
+ * GridRules._chain; buf0 and buf1 hold Q^(D-1) rows each. */
+static void F(chain)(int D, int Q, const REAL *fac, REAL *buf0, REAL *buf1, REAL *out) {
+    if (D == 1) {
+        memcpy(out, fac, sizeof(REAL) * Q * BT);
+        return;
+    }
+    const REAL *cur = fac;
+    long rows = Q;
+    for (int d = 1; d < D; d++) {
+        REAL *dst = d == D - 1 ? out : (d % 2 ? buf0 : buf1);
+        const REAL *fd = fac + (long)d * Q * BT;
+        for (long u = 0; u < rows; u++) {
+            const REAL *cu = cur + u * BT;
+            for (int q = 0; q < Q; q++) {
+                const REAL *fq = fd + q * BT;
+                REAL *o = dst + (u * Q + q) * BT;
+                for (int b = 0; b < BT; b++) o[b] = cu[b] * fq[b];
+            }
+        }
+        cur = dst;
+        rows *= Q;
+    }
+}
+
+/* centred regressors xr (P, BT): [(x - mid) / half, 1] (order 1) or [1] (order 0) */
+static void F(regressors)(int D, int P, const REAL *xb, const REAL *mid, const REAL *half, REAL *xr) {
+    if (P > 1)
+        for (int d = 0; d < D; d++) {
+            const REAL md = mid[d], hd = half[d];
+            for (int b = 0; b < BT; b++) xr[d * BT + b] = (xb[d * BT + b] - md) / hd;
+        }
+    for (int b = 0; b < BT; b++) xr[(P - 1) * BT + b] = (REAL)1;
+}
+
+/* acc (u, VW) += sum_b pairs[u + k, b] regp[b, jc:jc + VW] for the ROWS rows from u: one
+ * register tile, summed over the block in REAL, added to the float64 lanes of acc */
+#define GRAM_TILE(ROWS)                                                                      \
+    do {                                                                                     \
+        F(vec) t_[ROWS];                                                                     \
+        for (int k_ = 0; k_ < ROWS; k_++) t_[k_] = (F(vec)){0};                              \
+        const REAL *p_ = pairs + u * BT;                                                     \
+        for (int b = 0; b < nb; b++) {                                                       \
+            F(vec) r;                                                                        \
+            memcpy(&r, regp + (long)b * NPP + jc, sizeof r);                                 \
+            for (int k_ = 0; k_ < ROWS; k_++) t_[k_] += p_[k_ * BT + b] * r;                 \
+        }                                                                                    \
+        for (int k_ = 0; k_ < ROWS; k_++) {                                                  \
+            double *o_ = acc + (u + k_) * NPP + jc;                                          \
+            for (int j = 0; j < VW; j++) o_[j] += t_[k_][j];                                 \
+        }                                                                                    \
+    } while (0)
+
+/* acc (U, NPP) float64 += pairs (U, nb) @ regp (nb, NPP): tiles of 6, then 3, then 1 rows */
+ANFIS_FMA static void F(gram_block)(long U, int NPP, int nb, const REAL *pairs, const REAL *regp, double *acc) {
+    for (int jc = 0; jc < NPP; jc += VW) {
+        long u = 0;
+        for (; u + 6 <= U; u += 6) GRAM_TILE(6);
+        for (; u + 3 <= U; u += 3) GRAM_TILE(3);
+        for (; u < U; u++) GRAM_TILE(1);
+    }
+}
+
+/* lanes (VW,) float64 += the lanes of sum over the block of a[b] * c[b] (BT samples, in REAL) */
+ANFIS_FMA static void F(dot_block)(const REAL *a, const REAL *c, double *lanes) {
+    F(vec) acc0 = {0}, acc1 = {0};
+    for (int b = 0; b < BT; b += 2 * VW) {
+        F(vec) va, vc, wa, wc;
+        memcpy(&va, a + b, sizeof va);
+        memcpy(&vc, c + b, sizeof vc);
+        memcpy(&wa, a + b + VW, sizeof wa);
+        memcpy(&wc, c + b + VW, sizeof wc);
+        acc0 += va * vc;
+        acc1 += wa * wc;
+    }
+    for (int j = 0; j < VW; j++) lanes[j] += acc0[j] + acc1[j];
+}
+
+static double F(lane_sum)(const double *lanes) {
+    double s = 0.0;
+    for (int j = 0; j < VW; j++) s += lanes[j];
+    return s;
+}
+
+/* premises of one system: 1 / a, c / a and b per MF (as the torch kernel forms them) */
+static void F(premises)(int DM, const REAL *a, const REAL *bp, const REAL *c, REAL *ia, REAL *cia, REAL *bb) {
+    for (int k = 0; k < DM; k++) {
+        ia[k] = (REAL)1 / a[k];
+        cia[k] = c[k] * ia[k];
+        bb[k] = bp[k];
+    }
+}
+
+/* a 64-byte-aligned arena of rows; NULL when memory ran out */
+static REAL *F(arena)(long rows) {
+    size_t bytes = sizeof(REAL) * (size_t)rows * BT;
+    bytes = (bytes + 63) / 64 * 64;
+    return (REAL *)aligned_alloc(64, bytes ? bytes : 64);
+}
+
+/* Pass 1.  x (S, D, N), y (S, N); a, b, c (S, D, M); mid, half (S, D) (unused here); P = 1 or
+ * D + 1; reg_pairs (S, N, NPP): each sample's regressor pairs x'_p x'_q (p <= q), then x'_p y,
+ * zero padded to NPP = NP rounded up to 64 bytes (fixed for a fit: FusedEpoch forms them once);
+ * pair_sums (S, U, NP) float64, added to, NP = P (P + 1) / 2 + P. */
+int F(anfis_gram)(int S, int D, int M, int P, long N, const REAL *x, const REAL *y, const REAL *a,
+                  const REAL *bp, const REAL *c, const REAL *mid, const REAL *half, int mask_floor,
+                  const REAL *reg_pairs, double *pair_sums) {
+    const int DM = D * M, Q = M * (M + 1) / 2, NP = P * (P + 1) / 2 + P;
+    const int NPP = (NP + VW - 1) / VW * VW;
+    const long U = anfis_ipow(Q, D), U1 = anfis_ipow(Q, D - 1);
+    /* rows: xb D, yb 1, t t2 lt z mu nu 6 DM, sh 1, pn D*Q, buf0 buf1 2 U1, pairs U, ia cia bb 3 */
+    const long rows = D + 1 + 6L * DM + 1 + (long)D * Q + 2 * U1 + U + 3;
+    REAL *w = F(arena)(rows);
+    double *acc = (double *)malloc(sizeof(double) * (size_t)(U * NPP));
+    if (!w || !acc) {
+        free(w);
+        free(acc);
+        return -1;
+    }
+    REAL *xb = w, *yb = xb + D * BT, *t = yb + BT, *t2 = t + DM * BT, *lt = t2 + DM * BT,
+         *z = lt + DM * BT, *mu = z + DM * BT, *nu = mu + DM * BT, *sh = nu + DM * BT,
+         *pn = sh + BT, *buf0 = pn + (long)D * Q * BT, *buf1 = buf0 + U1 * BT, *pairs = buf1 + U1 * BT,
+         *ia = pairs + U * BT, *cia = ia + BT, *bb = cia + BT;
+    (void)mid;
+    (void)half;
+    for (int s = 0; s < S; s++) {
+        const REAL *xs = x + (long)s * D * N, *ys = y + (long)s * N;
+        F(premises)(DM, a + (long)s * DM, bp + (long)s * DM, c + (long)s * DM, ia, cia, bb);
+        double *ps = pair_sums + (long)s * U * NP;
+        const REAL *regp = reg_pairs + (long)s * N * NPP;
+        memset(acc, 0, sizeof(double) * (size_t)(U * NPP));
+        for (long n0 = 0; n0 < N; n0 += BT) {
+            const int nb = N - n0 < BT ? (int)(N - n0) : BT;
+            F(load_block)(D, N, n0, nb, xs, ys, xb, yb);
+            F(grades)(D, M, ia, cia, bb, mask_floor, xb, t, t2, lt, z, sh, mu, nu, NULL);
+            /* each input's pairs nu_m nu_m' (m <= m'), column by column, as GridRules.strength_pairs */
+            for (int d = 0; d < D; d++) {
+                int k = 0;
+                for (int m = 0; m < M; m++)
+                    for (int i = 0; i <= m; i++, k++) {
+                        const REAL *ni = nu + (d * M + i) * BT, *nm = nu + (d * M + m) * BT;
+                        REAL *o = pn + (d * Q + k) * BT;
+                        for (int b = 0; b < BT; b++) o[b] = ni[b] * nm[b];
+                    }
+            }
+            F(chain)(D, Q, pn, buf0, buf1, pairs);
+            F(gram_block)(U, NPP, nb, pairs, regp + n0 * NPP, acc);
+        }
+        for (long u = 0; u < U; u++)
+            for (int j = 0; j < NP; j++) ps[u * NP + j] += acc[u * NPP + j];
+    }
+    free(w);
+    free(acc);
+    return 0;
+}
+
+/* Pass 2.  As pass 1, with theta (S, R, P) the consequents in the centred basis; sse (S,)
+ * and sums (S, D, M, 3) float64, added to (sse as sum of (2 e)^2 / 4, as FusedEpoch). */
+int F(anfis_backward)(int S, int D, int M, int P, long N, const REAL *x, const REAL *y, const REAL *a,
+                      const REAL *bp, const REAL *c, const REAL *mid, const REAL *half, int mask_floor,
+                      const REAL *theta, double *sse, double *sums) {
+    const int DM = D * M;
+    const long R = anfis_ipow(M, D), R1 = anfis_ipow(M, D - 1);
+    /* rows: xb D, yb 1, t t2 lt z mu nu 6 DM, sh 1, pieces 3 DM, buf0 buf1 2 R1, wbar R, wf R,
+     * xr P, yhat e2 2, gs DM, ia cia bb 3, ee 1 */
+    const long rows = D + 1 + 6L * DM + 1 + 3L * DM + 2 * R1 + 2 * R + P + 2 + DM + 3 + 1;
+    REAL *w = F(arena)(rows);
+    int *digit = (int *)malloc(sizeof(int) * (size_t)(R * D));
+    double *lanes = (double *)malloc(sizeof(double) * (size_t)(3 * DM + 1) * VW); /* sums, then sse */
+    if (!w || !digit || !lanes) {
+        free(w);
+        free(digit);
+        free(lanes);
+        return -1;
+    }
+    REAL *xb = w, *yb = xb + D * BT, *t = yb + BT, *t2 = t + DM * BT, *lt = t2 + DM * BT,
+         *z = lt + DM * BT, *mu = z + DM * BT, *nu = mu + DM * BT, *sh = nu + DM * BT,
+         *pieces = sh + BT, *buf0 = pieces + 3L * DM * BT, *buf1 = buf0 + R1 * BT,
+         *wbar = buf1 + R1 * BT, *wf = wbar + R * BT, *xr = wf + R * BT, *yhat = xr + (long)P * BT,
+         *e2 = yhat + BT, *gs = e2 + BT, *ia = gs + DM * BT, *cia = ia + BT, *bb = cia + BT,
+         *ee = bb + BT;
+    for (long r = 0; r < R; r++) { /* MF of rule r on input d: digit d of r in base M, last fastest */
+        long v = r;
+        for (int d = D - 1; d >= 0; d--) {
+            digit[r * D + d] = d * M + (int)(v % M);
+            v /= M;
+        }
+    }
+    for (int s = 0; s < S; s++) {
+        const REAL *xs = x + (long)s * D * N, *ys = y + (long)s * N, *th = theta + (long)s * R * P;
+        F(premises)(DM, a + (long)s * DM, bp + (long)s * DM, c + (long)s * DM, ia, cia, bb);
+        double *out = sums + (long)s * DM * 3, *sse_lanes = lanes + 3L * DM * VW;
+        memset(lanes, 0, sizeof(double) * (size_t)(3 * DM + 1) * VW);
+        for (long n0 = 0; n0 < N; n0 += BT) {
+            const int nb = N - n0 < BT ? (int)(N - n0) : BT;
+            F(load_block)(D, N, n0, nb, xs, ys, xb, yb);
+            F(grades)(D, M, ia, cia, bb, mask_floor, xb, t, t2, lt, z, sh, mu, nu, pieces);
+            F(chain)(D, M, nu, buf0, buf1, wbar);
+            F(regressors)(D, P, xb, mid + (long)s * D, half + (long)s * D, xr);
+            for (long r = 0; r < R; r++) { /* wf = wbar_r f_r, f_r = theta_r . [x', 1] */
+                REAL *o = wf + r * BT;
+                const REAL *wr = wbar + r * BT;
+                const REAL t0 = th[r * P];
+                for (int b = 0; b < BT; b++) o[b] = t0 * xr[b];
+                for (int p = 1; p < P; p++) {
+                    const REAL tp = th[r * P + p], *xp = xr + p * BT;
+                    for (int b = 0; b < BT; b++) o[b] += tp * xp[b];
+                }
+                for (int b = 0; b < BT; b++) o[b] *= wr[b];
+            }
+            for (int b = 0; b < BT; b++) yhat[b] = wf[b];
+            for (long r = 1; r < R; r++)
+                for (int b = 0; b < BT; b++) yhat[b] += wf[r * BT + b];
+            for (int b = 0; b < BT; b++) e2[b] = b < nb ? (yhat[b] - yb[b]) * (REAL)2 : (REAL)0;
+            F(dot_block)(e2, e2, sse_lanes);
+            /* d SSE / d log mu[d, m] = 2 e (sum of wf over the rules holding (d, m) - nu yhat) */
+            memset(gs, 0, sizeof(REAL) * DM * BT);
+            for (long r = 0; r < R; r++)
+                for (int d = 0; d < D; d++) {
+                    REAL *g = gs + digit[r * D + d] * BT;
+                    const REAL *wr = wf + r * BT;
+                    for (int b = 0; b < BT; b++) g[b] += wr[b];
+                }
+            for (int k = 0; k < DM; k++) {
+                REAL *g = gs + k * BT;
+                const REAL *nk = nu + k * BT;
+                for (int b = 0; b < BT; b++) ee[b] = (g[b] - nk[b] * yhat[b]) * e2[b];
+                for (int j = 0; j < 3; j++) F(dot_block)(pieces + (3 * k + j) * BT, ee, lanes + (3 * k + j) * VW);
+            }
+        }
+        for (int k = 0; k < 3 * DM; k++) out[k] += F(lane_sum)(lanes + k * VW);
+        sse[s] += F(lane_sum)(sse_lanes) / 4.0;
+    }
+    free(w);
+    free(digit);
+    free(lanes);
+    return 0;
+}
+
+#undef F
+#undef VW
