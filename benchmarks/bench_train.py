@@ -121,7 +121,7 @@ def native_build_times() -> str:
     each in a fresh process (what the first and every later process pay)."""
     import tempfile
 
-    code = ("import time; t = time.perf_counter(); import anfis_torch.native as n; lib = n.load(); "
+    code = ("import time, anfis_torch.native as n; t = time.perf_counter(); lib = n.load(); "
             "print('none' if lib is None else f'{time.perf_counter() - t:.3f} {lib.built} {lib.variant}', "
             "n.unavailable_reason())")
     with tempfile.TemporaryDirectory() as cache:
@@ -134,7 +134,7 @@ def native_build_times() -> str:
         return "native kernel unavailable: " + " ".join(out[0][1:])
     (t1, b1, var), (t2, b2, _) = out[0][:3], out[1][:3]
     return (f"native library ({var}): first build {float(t1):.2f} s (built={b1}), cached load "
-            f"{float(t2) * 1e3:.0f} ms (built={b2}), each timed from the module import in a fresh process")
+            f"{float(t2) * 1e3:.1f} ms (built={b2}), each in a fresh process (load() alone, after the imports)")
 
 
 class kernel_switch:
@@ -283,7 +283,7 @@ def main() -> None:
         ta, ca, ha = timed(lambda: batched(x, y, dtype, 1, kernel=False), args.repeats, dev)
         tk, ck, hk = timed(lambda: batched(x, y, dtype, 1), args.repeats, dev)
         diff = float((ha.train_rmse - hk.train_rmse).abs().max())
-        print(f"  {str(dtype).replace('torch.', ''):<8} autograd {ta:.3f} s (cpu {ca:.3f}), kernel {tk:.3f} s "
+        print(f"  {str(dtype).replace('torch.', ''):<8} autograd {ta:.3f} s (cpu {ca:.3f}), default kernel {tk:.3f} s "
               f"(cpu {ck:.3f}): {ta / tk:.1f}x faster; max |dRMSE| {diff:.2e}", flush=True)
 
     if args.profile:
