@@ -208,8 +208,8 @@ class FusedEpoch:
         chunk_size: samples per chunk (default :func:`default_chunk_size`).
         keep: carry ``wbar`` and the gradient pieces from pass 1 to pass 2 in buffers
             (about ``N * S * (R + D*M*K)`` numbers); ``False`` recomputes them in pass 2.
-            (The native kernel always recomputes them; ``keep=True`` still checks that
-            :meth:`backward` follows a :meth:`gram` at the same premises.)
+            (The native kernel keeps, in float64, ``log t^2`` and the grades, ``2 N S D M``
+            numbers, and recomputes the rest; in float32 it recomputes everything.)
         native: run both passes in C (:mod:`anfis_torch.native`): default ``None`` where
             the bank qualifies (:func:`~anfis_torch.native.supports_native`) and the library
             builds or loads (else the torch kernel, the reason logged once); ``False``: the
@@ -331,6 +331,12 @@ class FusedEpoch:
             torch.mul(xa[:, :, pf], xa[:, :, ps], out=self.reg_native[:, :, :pf.numel()])
             torch.mul(xa, self.y_native.unsqueeze(-1), out=self.reg_native[:, :, pf.numel():n_pairs])
         self.xt, self.yt = [self.x_native], [self.y_native]  # one "chunk": the C code blocks it
+        # keep, float64: pass 1's log t^2 and grades, (S, blocks, 2, D*M, block), so that pass 2 skips
+        # log and exp (measured on the paper's workload: pass 2 5-8 ms faster per epoch, pass 1 1-3 ms
+        # slower); float32 recomputes them (its vector log and exp cost about what the traffic costs)
+        bt = self.native.block
+        self.kept_native = torch.empty(m.n_systems, -(-self.n // bt) * 2 * m.n_inputs * m.n_mfs * bt,
+                                       dtype=ref.dtype) if self.keep and ref.dtype == torch.float64 else None
         self.n_reg = pf.numel()
         self.basis = regressor_basis(m).to(torch.float64)  # (S, RP, RP)
         self.block = _rule_basis(m).to(torch.float64)  # (S, P, P)
@@ -380,8 +386,9 @@ class FusedEpoch:
         if self.quadratic is not None:
             self.quadratic.update()
         if self.native is not None:
+            kept = None if self.kept_native is None else self.kept_native.data_ptr()
             if self.native.gram(self.x_native.dtype)(*self._native_args(), self.reg_native.data_ptr(),
-                                                       pair_sums.data_ptr()) != 0:
+                                                       pair_sums.data_ptr(), kept) != 0:
                 raise MemoryError("native kernel: out of memory for its block buffers")
         for i in range(0 if self.native is not None else self.n_chunks):
             nu, wbar, _ = self._strengths(i)
@@ -429,8 +436,9 @@ class FusedEpoch:
         if self.native is not None:
             sums64 = torch.zeros(s, d, mm, k, dtype=torch.float64)
             theta_c = theta_c.contiguous()
+            kept = None if self.kept_native is None else self.kept_native.data_ptr()
             if self.native.backward(ref.dtype)(*self._native_args(), theta_c.data_ptr(), sse.data_ptr(),
-                                               sums64.data_ptr()) != 0:
+                                               sums64.data_ptr(), kept) != 0:
                 raise MemoryError("native kernel: out of memory for its block buffers")
             return self._add_grads(sse, sums64.to(ref.dtype))
         quad = self.quadratic

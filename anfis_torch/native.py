@@ -53,7 +53,7 @@ FLAGS = ["-O2", "-ftree-vectorize", "-fvect-cost-model=dynamic", "-march=native"
 #: glibc's vector exp/log (libmvec), tried first
 MVEC = (["-DANFIS_MVEC", "-fopenmp-simd"], ["-lmvec", "-lm"])
 #: the interface version the source reports (``anfis_native_version``)
-VERSION = 3
+VERSION = 4
 _OFF = ("0", "false", "off", "no")
 
 
@@ -71,6 +71,11 @@ class NativeLibrary:
     seconds: float
     built: bool
     variant: str
+
+    @property
+    def block(self) -> int:
+        """Samples per block of the C code (the layout of what pass 1 keeps for pass 2)."""
+        return int(self.lib.anfis_native_block())
 
     def gram(self, dtype: torch.dtype):
         return self._fn("anfis_gram", dtype)
@@ -251,9 +256,9 @@ def _open(path) -> ctypes.CDLL:
     i, lg, p = ctypes.c_int, ctypes.c_long, ctypes.c_void_p
     for t in ("f32", "f64"):
         g = getattr(lib, f"anfis_gram_{t}")
-        g.argtypes = [i, i, i, i, lg] + [p] * 7 + [i, p, p]
+        g.argtypes = [i, i, i, i, lg] + [p] * 7 + [i, p, p, p]
         g.restype = i
         b = getattr(lib, f"anfis_backward_{t}")
-        b.argtypes = [i, i, i, i, lg] + [p] * 7 + [i, p, p, p]
+        b.argtypes = [i, i, i, i, lg] + [p] * 7 + [i, p, p, p, p]
         b.restype = i
     return lib

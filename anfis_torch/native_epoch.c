@@ -78,4 +78,7 @@ static long anfis_ipow(long base, int e) {
 #undef LOG
 
 /* the interface version native.py checks (bump when a signature changes) */
-int anfis_native_version(void) { return 3; }
+int anfis_native_version(void) { return 4; }
+
+/* samples per block (the layout of what anfis_gram keeps for anfis_backward) */
+int anfis_native_block(void) { return BT; }

@@ -27,11 +27,26 @@ static void F(load_block)(int D, long N, long n0, int nb, const REAL *xs, const 
  * mask_floor is set). */
 static void F(grades)(int D, int M, const REAL *ia, const REAL *cia, const REAL *bb, int mask_floor,
                       const REAL *xb, REAL *t, REAL *t2, REAL *lt, REAL *z, REAL *sh, REAL *mu,
-                      REAL *nu, REAL *pieces) {
+                      REAL *nu, REAL *pieces, const REAL *kept) {
     const REAL floor_t2 = (REAL)1e-30;
+    if (kept) { /* pass 1 kept log t2 and mu (rows lt, then mu): only t and t2 again */
+        memcpy(lt, kept, sizeof(REAL) * D * M * BT);
+        memcpy(mu, kept + D * M * BT, sizeof(REAL) * D * M * BT);
+        for (int k = 0; k < D * M; k++) {
+            const REAL *xd = xb + (k / M) * BT;
+            REAL *tk = t + k * BT, *qk = t2 + k * BT;
+            const REAL iak = ia[k], ck = cia[k];
+            for (int b = 0; b < BT; b++) {
+                REAL tv = xd[b] * iak - ck;
+                REAL q = tv * tv;
+                tk[b] = tv;
+                qk[b] = q < floor_t2 ? floor_t2 : q;
+            }
+        }
+    }
     for (int d = 0; d < D; d++) {
         const REAL *xd = xb + d * BT;
-        for (int m = 0; m < M; m++) {
+        for (int m = 0; m < M && !kept; m++) {
             int k = d * M + m;
             REAL *tk = t + k * BT, *qk = t2 + k * BT, *lk = lt + k * BT, *zk = z + k * BT;
             const REAL iak = ia[k], ck = cia[k], bk = bb[k];
@@ -47,19 +62,21 @@ static void F(grades)(int D, int M, const REAL *ia, const REAL *cia, const REAL 
             }
         }
         const REAL *z0 = z + d * M * BT;
-        for (int b = 0; b < BT; b++) sh[b] = z0[b];
-        for (int m = 1; m < M; m++) {
-            const REAL *zm = z0 + m * BT;
-            for (int b = 0; b < BT; b++) sh[b] = zm[b] < sh[b] ? zm[b] : sh[b];
-        }
-        for (int b = 0; b < BT; b++) {
-            REAL v = sh[b] - (REAL)60;
-            sh[b] = v > 0 ? v : (REAL)0;
-        }
-        for (int m = 0; m < M; m++) {
-            const REAL *zk = z0 + m * BT;
-            REAL *uk = mu + (d * M + m) * BT;
-            for (int b = 0; b < BT; b++) uk[b] = (REAL)1 / (EXP(zk[b] - sh[b]) + (REAL)1);
+        if (!kept) {
+            for (int b = 0; b < BT; b++) sh[b] = z0[b];
+            for (int m = 1; m < M; m++) {
+                const REAL *zm = z0 + m * BT;
+                for (int b = 0; b < BT; b++) sh[b] = zm[b] < sh[b] ? zm[b] : sh[b];
+            }
+            for (int b = 0; b < BT; b++) {
+                REAL v = sh[b] - (REAL)60;
+                sh[b] = v > 0 ? v : (REAL)0;
+            }
+            for (int m = 0; m < M; m++) {
+                const REAL *zk = z0 + m * BT;
+                REAL *uk = mu + (d * M + m) * BT;
+                for (int b = 0; b < BT; b++) uk[b] = (REAL)1 / (EXP(zk[b] - sh[b]) + (REAL)1);
+            }
         }
         REAL *tot = sh; /* the shift is spent: its row holds the totals now */
         const REAL *u0 = mu + d * M * BT;
@@ -192,13 +209,14 @@ static REAL *F(arena)(long rows) {
 /* Pass 1.  x (S, D, N), y (S, N); a, b, c (S, D, M); mid, half (S, D) (unused here); P = 1 or
  * D + 1; reg_pairs (S, N, NPP): each sample's regressor pairs x'_p x'_q (p <= q), then x'_p y,
  * zero padded to NPP = NP rounded up to 64 bytes (fixed for a fit: FusedEpoch forms them once);
- * pair_sums (S, U, NP) float64, added to, NP = P (P + 1) / 2 + P. */
+ * pair_sums (S, U, NP) float64, added to, NP = P (P + 1) / 2 + P; keep: NULL, or
+ * (S, ceil(N / BT), 2, D*M, BT) out, each block's log t2 and mu for anfis_backward. */
 int F(anfis_gram)(int S, int D, int M, int P, long N, const REAL *x, const REAL *y, const REAL *a,
                   const REAL *bp, const REAL *c, const REAL *mid, const REAL *half, int mask_floor,
-                  const REAL *reg_pairs, double *pair_sums) {
+                  const REAL *reg_pairs, double *pair_sums, REAL *keep) {
     const int DM = D * M, Q = M * (M + 1) / 2, NP = P * (P + 1) / 2 + P;
     const int NPP = (NP + VW - 1) / VW * VW;
-    const long U = anfis_ipow(Q, D), U1 = anfis_ipow(Q, D - 1);
+    const long U = anfis_ipow(Q, D), U1 = anfis_ipow(Q, D - 1), nblocks = (N + BT - 1) / BT;
     /* rows: xb D, yb 1, t t2 lt z mu nu 6 DM, sh 1, pn D*Q, buf0 buf1 2 U1, pairs U, ia cia bb 3 */
     const long rows = D + 1 + 6L * DM + 1 + (long)D * Q + 2 * U1 + U + 3;
     REAL *w = F(arena)(rows);
@@ -223,7 +241,12 @@ int F(anfis_gram)(int S, int D, int M, int P, long N, const REAL *x, const REAL 
         for (long n0 = 0; n0 < N; n0 += BT) {
             const int nb = N - n0 < BT ? (int)(N - n0) : BT;
             F(load_block)(D, N, n0, nb, xs, ys, xb, yb);
-            F(grades)(D, M, ia, cia, bb, mask_floor, xb, t, t2, lt, z, sh, mu, nu, NULL);
+            F(grades)(D, M, ia, cia, bb, mask_floor, xb, t, t2, lt, z, sh, mu, nu, NULL, NULL);
+            if (keep) {
+                REAL *kb = keep + ((long)s * nblocks + n0 / BT) * 2 * DM * BT;
+                memcpy(kb, lt, sizeof(REAL) * DM * BT);
+                memcpy(kb + DM * BT, mu, sizeof(REAL) * DM * BT);
+            }
             /* each input's pairs nu_m nu_m' (m <= m'), column by column, as GridRules.strength_pairs */
             for (int d = 0; d < D; d++) {
                 int k = 0;
@@ -246,12 +269,13 @@ int F(anfis_gram)(int S, int D, int M, int P, long N, const REAL *x, const REAL 
 }
 
 /* Pass 2.  As pass 1, with theta (S, R, P) the consequents in the centred basis; sse (S,)
- * and sums (S, D, M, 3) float64, added to (sse as sum of (2 e)^2 / 4, as FusedEpoch). */
+ * and sums (S, D, M, 3) float64, added to (sse as sum of (2 e)^2 / 4, as FusedEpoch); kept:
+ * NULL (recompute the grades) or what anfis_gram kept at the same premises. */
 int F(anfis_backward)(int S, int D, int M, int P, long N, const REAL *x, const REAL *y, const REAL *a,
                       const REAL *bp, const REAL *c, const REAL *mid, const REAL *half, int mask_floor,
-                      const REAL *theta, double *sse, double *sums) {
+                      const REAL *theta, double *sse, double *sums, const REAL *kept) {
     const int DM = D * M;
-    const long R = anfis_ipow(M, D), R1 = anfis_ipow(M, D - 1);
+    const long R = anfis_ipow(M, D), R1 = anfis_ipow(M, D - 1), nblocks = (N + BT - 1) / BT;
     /* rows: xb D, yb 1, t t2 lt z mu nu 6 DM, sh 1, pieces 3 DM, buf0 buf1 2 R1, wbar R, wf R,
      * xr P, yhat e2 2, gs DM, ia cia bb 3, ee 1 */
     const long rows = D + 1 + 6L * DM + 1 + 3L * DM + 2 * R1 + 2 * R + P + 2 + DM + 3 + 1;
@@ -285,7 +309,8 @@ int F(anfis_backward)(int S, int D, int M, int P, long N, const REAL *x, const R
         for (long n0 = 0; n0 < N; n0 += BT) {
             const int nb = N - n0 < BT ? (int)(N - n0) : BT;
             F(load_block)(D, N, n0, nb, xs, ys, xb, yb);
-            F(grades)(D, M, ia, cia, bb, mask_floor, xb, t, t2, lt, z, sh, mu, nu, pieces);
+            F(grades)(D, M, ia, cia, bb, mask_floor, xb, t, t2, lt, z, sh, mu, nu, pieces,
+                      kept ? kept + ((long)s * nblocks + n0 / BT) * 2 * DM * BT : NULL);
             F(chain)(D, M, nu, buf0, buf1, wbar);
             F(regressors)(D, P, xb, mid + (long)s * D, half + (long)s * D, xr);
             for (long r = 0; r < R; r++) { /* wf = wbar_r f_r, f_r = theta_r . [x', 1] */

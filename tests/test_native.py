@@ -76,6 +76,30 @@ def test_native_equals_the_torch_kernel_in_float64(S, D, M, order):
         assert _rel(g, w) <= 1e-12, (name, _rel(g, w))
 
 
+def test_native_kept_and_recomputed_pass_2_agree():
+    _lib()
+    model, x, y = _bank(3, 3, 2)
+    x = _hard_inputs(model, x)
+    runs = []
+    for keep in (True, False):
+        fe = FusedEpoch(model, x, y, keep=keep, native=True)
+        assert (fe.kept_native is not None) == keep  # float64 keeps log t^2 and the grades
+        fe.gram()
+        for p in model.premise_parameters():
+            p.grad = None
+        runs.append([fe.backward()] + [p.grad.clone() for p in model.premise_parameters()])
+    for a, b in zip(*runs):
+        torch.testing.assert_close(a, b, rtol=1e-14, atol=0)
+    fe = FusedEpoch(model, x, y, native=True)
+    with pytest.raises(RuntimeError, match="no gram"):
+        fe.backward()  # keep=True: nothing kept yet
+    fe.gram()
+    with torch.no_grad():
+        model.membership.c.add_(1e-3)
+    with pytest.raises(RuntimeError, match="premises changed since gram"):
+        fe.backward()
+
+
 @pytest.mark.parametrize("S,D,M", [(3, 3, 2), (2, 2, 3)])
 def test_native_equals_the_torch_kernel_in_float32(S, D, M):
     _lib()
