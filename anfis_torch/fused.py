@@ -208,8 +208,8 @@ class FusedEpoch:
         chunk_size: samples per chunk (default :func:`default_chunk_size`).
         keep: carry ``wbar`` and the gradient pieces from pass 1 to pass 2 in buffers
             (about ``N * S * (R + D*M*K)`` numbers); ``False`` recomputes them in pass 2.
-            (The native kernel keeps, in float64, ``log t^2`` and the grades, ``2 N S D M``
-            numbers, and recomputes the rest; in float32 it recomputes everything.)
+            (The native kernel keeps ``log t^2`` and the grades, ``2 N S D M`` numbers, and
+            recomputes the rest.)
         native: run both passes in C (:mod:`anfis_torch.native`): default ``None`` where
             the bank qualifies (:func:`~anfis_torch.native.supports_native`) and the library
             builds or loads (else the torch kernel, the reason logged once); ``False``: the
@@ -322,21 +322,20 @@ class FusedEpoch:
             # multiple of 64 bytes (the C code's vector width)
             p = m.consequent.n_params
             pf, ps, _ = symmetric_pairs(p)
-            xa = torch.ones(m.n_systems, self.n, p, dtype=ref.dtype)  # (S, N, P)
+            xa = torch.ones(m.n_systems, p, self.n, dtype=ref.dtype)  # (S, P, N)
             if m.order == 1:
-                xa[:, :, :-1] = ((self.x_native - self.mid.unsqueeze(-1)) / self.half.unsqueeze(-1)).transpose(1, 2)
-            n_pairs = pf.numel() + p
+                torch.div(self.x_native - self.mid.unsqueeze(-1), self.half.unsqueeze(-1), out=xa[:, :-1])
+            cols = torch.cat([xa[:, pf] * xa[:, ps], xa * self.y_native.unsqueeze(1)], 1)  # (S, NP, N)
             lanes = 64 // ref.element_size()
-            self.reg_native = torch.zeros(m.n_systems, self.n, -(-n_pairs // lanes) * lanes, dtype=ref.dtype)
-            torch.mul(xa[:, :, pf], xa[:, :, ps], out=self.reg_native[:, :, :pf.numel()])
-            torch.mul(xa, self.y_native.unsqueeze(-1), out=self.reg_native[:, :, pf.numel():n_pairs])
+            self.reg_native = torch.zeros(m.n_systems, self.n, -(-cols.shape[1] // lanes) * lanes, dtype=ref.dtype)
+            self.reg_native[:, :, :cols.shape[1]] = cols.transpose(1, 2)
         self.xt, self.yt = [self.x_native], [self.y_native]  # one "chunk": the C code blocks it
-        # keep, float64: pass 1's log t^2 and grades, (S, blocks, 2, D*M, block), so that pass 2 skips
-        # log and exp (measured on the paper's workload: pass 2 5-8 ms faster per epoch, pass 1 1-3 ms
-        # slower); float32 recomputes them (its vector log and exp cost about what the traffic costs)
+        # keep: pass 1 writes log t^2 and the grades, (S, blocks, 2, D*M, block), so that pass 2 skips
+        # log and exp (measured on the paper's workload: pass 2 about 2 ms (float32) and 9 ms (float64)
+        # faster per epoch, pass 1 under 1 ms slower)
         bt = self.native.block
         self.kept_native = torch.empty(m.n_systems, -(-self.n // bt) * 2 * m.n_inputs * m.n_mfs * bt,
-                                       dtype=ref.dtype) if self.keep and ref.dtype == torch.float64 else None
+                                       dtype=ref.dtype) if self.keep else None
         self.n_reg = pf.numel()
         self.basis = regressor_basis(m).to(torch.float64)  # (S, RP, RP)
         self.block = _rule_basis(m).to(torch.float64)  # (S, P, P)
@@ -407,10 +406,11 @@ class FusedEpoch:
         # (S, RP, RP) and (S, R, P), in the centred basis
         # back to the plain basis, T^T (.) T, one (P, P) block at a time (T = I_R (x) block):
         # R^2 P^3 products instead of (R P)^3
-        bt = self.block.transpose(1, 2)  # (S, P, P)
-        blocks = ata.view(s, r, p, r, p).transpose(2, 3)  # (S, R, R, P, P): [r, r'] is A'_{r r'}
-        ata = (bt[:, None, None] @ blocks @ self.block[:, None, None]).transpose(2, 3).reshape(s, k, k)
-        aty = (bt[:, None] @ aty.unsqueeze(-1)).reshape(s, k)  # (S, R, P, 1) -> (S, RP)
+        bt = self.block.transpose(1, 2).unsqueeze(1)  # (S, 1, P, P)
+        # rows: block^T times each row block of P rows (S, R, P, RP); columns: each column block times block
+        ata = torch.matmul(bt, ata.view(s, r, p, k)).view(s, k, r, p)
+        ata = torch.matmul(ata, self.block.unsqueeze(1)).view(s, k, k)
+        aty = torch.matmul(bt, aty.unsqueeze(-1)).view(s, k)  # (S, R, P, 1) -> (S, RP)
         gram = GramAccumulator(s, k, device=dev) if into is None else into
         gram.add_sums(ata, aty, self.yty, self.n)
         return gram

@@ -29,9 +29,7 @@ static void F(grades)(int D, int M, const REAL *ia, const REAL *cia, const REAL 
                       const REAL *xb, REAL *t, REAL *t2, REAL *lt, REAL *z, REAL *sh, REAL *mu,
                       REAL *nu, REAL *pieces, const REAL *kept) {
     const REAL floor_t2 = (REAL)1e-30;
-    if (kept) { /* pass 1 kept log t2 and mu (rows lt, then mu): only t and t2 again */
-        memcpy(lt, kept, sizeof(REAL) * D * M * BT);
-        memcpy(mu, kept + D * M * BT, sizeof(REAL) * D * M * BT);
+    if (kept) { /* lt and mu are pass 1's, kept (the caller points them there): only t and t2 again */
         for (int k = 0; k < D * M; k++) {
             const REAL *xd = xb + (k / M) * BT;
             REAL *tk = t + k * BT, *qk = t2 + k * BT;
@@ -141,33 +139,51 @@ static void F(regressors)(int D, int P, const REAL *xb, const REAL *mid, const R
     for (int b = 0; b < BT; b++) xr[(P - 1) * BT + b] = (REAL)1;
 }
 
-/* acc (u, VW) += sum_b pairs[u + k, b] regp[b, jc:jc + VW] for the ROWS rows from u: one
- * register tile, summed over the block in REAL, added to the float64 lanes of acc */
-#define GRAM_TILE(ROWS)                                                                      \
+/* acc (U, NPP) float64 += pairs (U, nb) @ regp (nb, NPP): register tiles of 6 rows (then 3,
+ * then 1) times one vector of columns, summed over the block in REAL (accumulators named one by
+ * one: an array of them would live in memory), added to the float64 lanes of acc */
+#define GRAM_ROW(k) const REAL *p##k = pairs + (u + k) * BT; F(vec) a##k = {0}
+#define GRAM_FMA(k) a##k += p##k[b] * r
+#define GRAM_OUT(k)                                                                          \
     do {                                                                                     \
-        F(vec) t_[ROWS];                                                                     \
-        for (int k_ = 0; k_ < ROWS; k_++) t_[k_] = (F(vec)){0};                              \
-        const REAL *p_ = pairs + u * BT;                                                     \
-        for (int b = 0; b < nb; b++) {                                                       \
-            F(vec) r;                                                                        \
-            memcpy(&r, regp + (long)b * NPP + jc, sizeof r);                                 \
-            for (int k_ = 0; k_ < ROWS; k_++) t_[k_] += p_[k_ * BT + b] * r;                 \
-        }                                                                                    \
-        for (int k_ = 0; k_ < ROWS; k_++) {                                                  \
-            double *o_ = acc + (u + k_) * NPP + jc;                                          \
-            for (int j = 0; j < VW; j++) o_[j] += t_[k_][j];                                 \
-        }                                                                                    \
+        double *o_ = acc + (u + k) * NPP + jc;                                               \
+        for (int j = 0; j < VW; j++) o_[j] += a##k[j];                                       \
     } while (0)
+#define GRAM_LOAD_R F(vec) r; memcpy(&r, regp + (long)b * NPP + jc, sizeof r)
 
-/* acc (U, NPP) float64 += pairs (U, nb) @ regp (nb, NPP): tiles of 6, then 3, then 1 rows */
 ANFIS_FMA static void F(gram_block)(long U, int NPP, int nb, const REAL *pairs, const REAL *regp, double *acc) {
     for (int jc = 0; jc < NPP; jc += VW) {
         long u = 0;
-        for (; u + 6 <= U; u += 6) GRAM_TILE(6);
-        for (; u + 3 <= U; u += 3) GRAM_TILE(3);
-        for (; u < U; u++) GRAM_TILE(1);
+        for (; u + 6 <= U; u += 6) {
+            GRAM_ROW(0); GRAM_ROW(1); GRAM_ROW(2); GRAM_ROW(3); GRAM_ROW(4); GRAM_ROW(5);
+            for (int b = 0; b < nb; b++) {
+                GRAM_LOAD_R;
+                GRAM_FMA(0); GRAM_FMA(1); GRAM_FMA(2); GRAM_FMA(3); GRAM_FMA(4); GRAM_FMA(5);
+            }
+            GRAM_OUT(0); GRAM_OUT(1); GRAM_OUT(2); GRAM_OUT(3); GRAM_OUT(4); GRAM_OUT(5);
+        }
+        for (; u + 3 <= U; u += 3) {
+            GRAM_ROW(0); GRAM_ROW(1); GRAM_ROW(2);
+            for (int b = 0; b < nb; b++) {
+                GRAM_LOAD_R;
+                GRAM_FMA(0); GRAM_FMA(1); GRAM_FMA(2);
+            }
+            GRAM_OUT(0); GRAM_OUT(1); GRAM_OUT(2);
+        }
+        for (; u < U; u++) {
+            GRAM_ROW(0);
+            for (int b = 0; b < nb; b++) {
+                GRAM_LOAD_R;
+                GRAM_FMA(0);
+            }
+            GRAM_OUT(0);
+        }
     }
 }
+#undef GRAM_ROW
+#undef GRAM_FMA
+#undef GRAM_OUT
+#undef GRAM_LOAD_R
 
 /* lanes (VW,) float64 += the lanes of sum over the block of a[b] * c[b] (BT samples, in REAL) */
 ANFIS_FMA static void F(dot_block)(const REAL *a, const REAL *c, double *lanes) {
@@ -241,12 +257,10 @@ int F(anfis_gram)(int S, int D, int M, int P, long N, const REAL *x, const REAL 
         for (long n0 = 0; n0 < N; n0 += BT) {
             const int nb = N - n0 < BT ? (int)(N - n0) : BT;
             F(load_block)(D, N, n0, nb, xs, ys, xb, yb);
-            F(grades)(D, M, ia, cia, bb, mask_floor, xb, t, t2, lt, z, sh, mu, nu, NULL, NULL);
-            if (keep) {
-                REAL *kb = keep + ((long)s * nblocks + n0 / BT) * 2 * DM * BT;
-                memcpy(kb, lt, sizeof(REAL) * DM * BT);
-                memcpy(kb + DM * BT, mu, sizeof(REAL) * DM * BT);
-            }
+            /* with keep: log t2 and mu written straight into the block's kept rows */
+            REAL *kb = keep ? keep + ((long)s * nblocks + n0 / BT) * 2 * DM * BT : NULL;
+            REAL *ltb = kb ? kb : lt, *mub = kb ? kb + DM * BT : mu;
+            F(grades)(D, M, ia, cia, bb, mask_floor, xb, t, t2, ltb, z, sh, mub, nu, NULL, NULL);
             /* each input's pairs nu_m nu_m' (m <= m'), column by column, as GridRules.strength_pairs */
             for (int d = 0; d < D; d++) {
                 int k = 0;
@@ -309,8 +323,9 @@ int F(anfis_backward)(int S, int D, int M, int P, long N, const REAL *x, const R
         for (long n0 = 0; n0 < N; n0 += BT) {
             const int nb = N - n0 < BT ? (int)(N - n0) : BT;
             F(load_block)(D, N, n0, nb, xs, ys, xb, yb);
-            F(grades)(D, M, ia, cia, bb, mask_floor, xb, t, t2, lt, z, sh, mu, nu, pieces,
-                      kept ? kept + ((long)s * nblocks + n0 / BT) * 2 * DM * BT : NULL);
+            const REAL *kb = kept ? kept + ((long)s * nblocks + n0 / BT) * 2 * DM * BT : NULL;
+            REAL *ltb = kb ? (REAL *)kb : lt, *mub = kb ? (REAL *)kb + DM * BT : mu; /* read only when kept */
+            F(grades)(D, M, ia, cia, bb, mask_floor, xb, t, t2, ltb, z, sh, mub, nu, pieces, kb);
             F(chain)(D, M, nu, buf0, buf1, wbar);
             F(regressors)(D, P, xb, mid + (long)s * D, half + (long)s * D, xr);
             for (long r = 0; r < R; r++) { /* wf = wbar_r f_r, f_r = theta_r . [x', 1] */

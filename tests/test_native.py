@@ -83,7 +83,7 @@ def test_native_kept_and_recomputed_pass_2_agree():
     runs = []
     for keep in (True, False):
         fe = FusedEpoch(model, x, y, keep=keep, native=True)
-        assert (fe.kept_native is not None) == keep  # float64 keeps log t^2 and the grades
+        assert (fe.kept_native is not None) == keep  # pass 1 keeps log t^2 and the grades
         fe.gram()
         for p in model.premise_parameters():
             p.grad = None
