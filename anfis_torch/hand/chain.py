@@ -289,17 +289,28 @@ def _cross(a: Tensor, b: Tensor) -> Tensor:
     return np.cross(a, b)
 
 
+def _unbind(x: Tensor, dim: int) -> List[Tensor]:
+    """``x`` split along ``dim`` (one op on tensors: the chain walk runs at batch 1 in the
+    planner's checks, where the cost is the number of ops)."""
+    if torch.jit.is_scripting() or isinstance(x, Tensor):
+        return list(torch.unbind(x, dim))
+    return [x.take(k, axis=dim) for k in range(x.shape[dim])]
+
+
 def _walk(qf: Tensor, c: ChainParams, keep: bool) -> Tuple[Tensor, Tensor, List[Tensor], List[Tensor]]:
     """World rotation (B, F, 3, 3) and origin (B, F, 3, 1) of the last joint frame, and,
     when ``keep``, the lists of all J of them (each frame after its joint's rotation)."""
     m = c.rot + _sin(qf)[..., None, None] * c.rot_k + (1.0 - _cos(qf))[..., None, None] * c.rot_k2  # (B, F, J, 3, 3)
-    w = m[:, :, 0]  # (B, F, 3, 3)
-    o = c.trans[:, 0] + 0.0 * w[..., :1]  # (B, F, 3, 1)
+    ms = _unbind(m, 2)  # J of (B, F, 3, 3)
+    ts = _unbind(c.trans, 1)  # J of (F, 3, 1)
+    w = ms[0]  # (B, F, 3, 3)
+    # the first origin is constant; spread over the batch only where the frames are kept
+    o = ts[0] + 0.0 * w[..., :1] if keep else ts[0]  # (B, F, 3, 1), or (F, 3, 1)
     ws: List[Tensor] = [w]
     os: List[Tensor] = [o]
-    for j in range(1, c.suffix.shape[0]):
-        o = w @ c.trans[:, j] + o
-        w = w @ m[:, :, j]
+    for j in range(1, len(ms)):
+        o = w @ ts[j] + o
+        w = w @ ms[j]
         if keep:
             ws.append(w)
             os.append(o)

@@ -35,7 +35,7 @@ import math
 import sys
 from dataclasses import dataclass, field
 from enum import IntEnum
-from typing import NamedTuple, Tuple
+from typing import NamedTuple, Optional, Tuple
 
 import torch
 from torch import Tensor
@@ -78,6 +78,12 @@ class StopReason(IntEnum):
     @property
     def label(self) -> str:
         return self.name.lower()
+
+
+# check_state writes the codes as literals (TorchScript reads no module constants): keep them in step
+assert (len(StopReason), StopReason.IK_RESIDUAL, StopReason.JOINT_LIMIT, StopReason.FRICTION, StopReason.DEGENERATE,
+        StopReason.COLLISION, StopReason.PALM, StopReason.FINGERTIP_EDGE, StopReason.CONTACT) == (10, 2, 3, 4, 5, 6, 7, 8, 9), \
+    "check_state's literal StopReason codes are out of date"
 
 
 @dataclass(frozen=True)
@@ -288,15 +294,19 @@ def friction_margin(p: Tensor, inward: Tensor, cos_cone: float, force_closure: b
     g = p.mean(1, keepdim=True)  # (B, 1, 3)
     if not force_closure:
         return _cone_fit(g - p, inward, cos_cone)
-    eye = torch.eye(3, dtype=p.dtype, device=p.device)
-    proj = eye - inward[..., :, None] * inward[..., None, :]  # (B, F, 3, 3)
-    a = proj.sum(1) + reg * eye  # (B, 3, 3)
-    rhs = torch.matmul(proj, p[..., None]).sum(1) + reg * g[:, 0, :, None]  # (B, 3, 1)
-    c = torch.linalg.solve(a, rhs)[..., 0]  # (B, 3)
-    _, vec = torch.linalg.eigh(torch.matmul(inward.transpose(-1, -2), inward))  # (B, 3, 3), ascending
+    # sum_i (I - d_i d_i^T) + reg I = (F + reg) I - N^T N = V ((F + reg) - L) V^T with N^T N = V L V^T:
+    # one eigendecomposition gives the meeting point and the principal direction (no solve)
+    f = p.size(1)
+    nt = inward.transpose(-1, -2)  # (B, 3, F)
+    lam, vec = torch.linalg.eigh(torch.matmul(nt, inward))  # (B, 3), (B, 3, 3) ascending
+    rhs = (f + reg) * g.transpose(-1, -2) - torch.matmul(nt, (inward * p).sum(-1, keepdim=True))  # (B, 3, 1)
+    c = torch.matmul(vec, torch.matmul(vec.transpose(-1, -2), rhs) / ((f + reg) - lam).unsqueeze(-1))  # (B, 3, 1)
     axis = vec[..., 2]  # (B, 3) principal direction of the normals
     side = torch.sign((inward * axis[:, None]).sum(-1, keepdim=True))  # (B, F, 1)
-    return torch.maximum(_cone_fit(c[:, None] - p, inward, cos_cone), _cone_fit(side * axis[:, None], inward, cos_cone))
+    # both force systems' directions fitted to the cones at once: (B, 2, F, 3)
+    direction = torch.stack([c.transpose(-1, -2) - p, side * axis[:, None]], 1)
+    d = direction / torch.linalg.vector_norm(direction, dim=-1, keepdim=True).clamp_min(1e-12)
+    return ((d * inward[:, None]).sum(-1) - cos_cone).amin(-1).amax(-1)
 
 
 def check_state(
@@ -304,24 +314,26 @@ def check_state(
     q: Tensor,
     tip_rot: Tensor,
     residual: Tensor,
-    area0: Tensor,
+    area0: Optional[Tensor],
     t: PlannerTensors,
     opt: PlannerOptions,
     friction_dir: Tensor,
     contact_dir: Tensor,
-    contact_err: Tensor,
+    contact_err: Optional[Tensor],
 ) -> Tensor:
     """Feasibility checks of B hand states (tensor-only); the first failing check wins.
 
     Args:
         p: (B, F, 3) tips; q: (B, F, J) joints; tip_rot: (B, F, 3, 3) tip-frame rotations;
-        residual: (B, F) IK residual (m); area0: (B,) initial grasp-triangle area;
+        residual: (B, F) IK residual (m); area0: (B,) initial grasp-triangle area (``None``:
+            the degeneration check is skipped, as by a zero area);
         friction_dir: (B, F, 3) unit direction the squeeze must stay within ``acos(cos_cone)``
             of: the object's inward normal (rolling model) or the fingertip's pad normal (rigid
             model); see :func:`friction_margin`;
         contact_dir: (B, F, 3) unit direction from each sphere centre to its contact, which
             must stay within ``acos(cos_cap)`` of the pad normal (rigid model: the pad normal);
-        contact_err: (B, F) no-slip and tangency error of the contacts (m; rigid model: zeros).
+        contact_err: (B, F) no-slip and tangency error of the contacts (m; rigid model: zeros;
+            ``None``: the check is skipped, as by zeros).
 
     Returns:
         (B,) int64 StopReason codes (0 = accepted).
@@ -329,21 +341,26 @@ def check_state(
     pad = torch.matmul(tip_rot, t.pad)[..., 0]  # (B, F, 3) pad normal in the palm frame
     margin = torch.minimum(q - t.lower, t.upper - q).amin(-1)  # (B, F)
     palm_gap = torch.linalg.vector_norm(((p - t.palm_c).abs() - t.palm_h).clamp_min(0.0), dim=-1)  # (B, F)
-    bad = torch.stack(
-        [
-            (residual > opt.ik_tol).any(-1),
-            (margin < opt.joint_margin).any(-1),
-            friction_margin(p, friction_dir, opt.cos_cone, opt.force_closure) < 0,
-            grasp_area(p) < opt.min_area_ratio * area0,
-            (tip_distances(p) < opt.min_dist).any(-1),
-            (palm_gap < opt.tip_radius).any(-1),
-            ((contact_dir * pad).sum(-1) < opt.cos_cap).any(-1),
-            (contact_err > opt.contact_tol).any(-1),
-        ],
-        1,
-    )  # (B, 8) in the order IK_RESIDUAL .. CONTACT
-    first = torch.argmax(bad.to(torch.int64), dim=1) + 2  # (B,) code of the first failing check
-    return torch.where(bad.any(1), first, torch.zeros_like(first))
+    # the per-finger "below a bound" checks in one comparison (few ops: this runs at batch 1 in
+    # the learned planner's step): JOINT_LIMIT, COLLISION, PALM, FINGERTIP_EDGE
+    low = torch.stack([margin, tip_distances(p), palm_gap, (contact_dir * pad).sum(-1)], 1)  # (B, 4, F = 3)
+    bound = torch.tensor([opt.joint_margin, opt.min_dist, opt.tip_radius, opt.cos_cap], dtype=p.dtype, device=p.device)
+    checks = [
+        (residual > opt.ik_tol).any(-1, keepdim=True),
+        (friction_margin(p, friction_dir, opt.cos_cone, opt.force_closure) < 0).unsqueeze(1),
+        (low < bound[:, None]).any(-1),
+    ]
+    codes = [2, 4, 3, 6, 7, 8]  # IK_RESIDUAL, FRICTION, JOINT_LIMIT, COLLISION, PALM, FINGERTIP_EDGE
+    if area0 is not None:
+        checks.append((grasp_area(p) < opt.min_area_ratio * area0).unsqueeze(1))
+        codes.append(5)  # DEGENERATE
+    if contact_err is not None:
+        checks.append((contact_err > opt.contact_tol).any(-1, keepdim=True))
+        codes.append(9)  # CONTACT
+    bad = torch.cat(checks, 1)  # (B, K)
+    # the codes grow in the order of the checks, so the first failing check has the smallest code
+    first = torch.where(bad, torch.tensor(codes, device=p.device), 10).amin(1)  # (B,), 10: none failed
+    return torch.where(first < 10, first, 0)
 
 
 def planner_step(
