@@ -11,6 +11,15 @@ are then picked by index.  At batch 1 the cost of a planner step is the number
 of tensor ops, not arithmetic, so computing 54 tiny systems in one pass is
 cheaper than selecting parameters first, and there is no Python loop and no
 per-bank module in the forward.
+
+For the same reason :meth:`ANFISPlanner.plan` (what the deploy loop calls every
+cycle) evaluates the IK and N banks, which both read the next fingertips, as one
+stacked bank of ``12 + 9 + 9`` systems (the second N copy serves the exported
+program's normals of its input), and the checks run as few tensor ops
+(:func:`~.analytical.check_state` compares all per-finger bounds at once; the
+friction check takes the meeting point from the same eigendecomposition as the
+principal direction).  ``tests/training/test_planner_step.py`` holds the step to
+the values it gave before (golden cases) and the checks to a naive restatement.
 """
 
 from __future__ import annotations
@@ -140,8 +149,8 @@ class Feasibility(nn.Module):
                              self.cos_cap, self.contact_tol, self.force_closure, self.min_area_ratio, self.min_dist,
                              self.tip_radius)
         inward = -normal
-        zeros = torch.zeros_like(residual)
-        return check_state(p, q, tip_rot, residual, zeros[:, 0], t, opt, inward, inward, zeros)
+        # no initial grasp (the planner is stateless) and no contact model: those two checks are skipped
+        return check_state(p, q, tip_rot, residual, None, t, opt, inward, inward, None)
 
 
 class ANFISPlanner(nn.Module):
@@ -192,6 +201,12 @@ class ANFISPlanner(nn.Module):
                              f"S={normal_bank.n_systems}, D={normal_bank.n_inputs}")
         dt = self.pp.consequent.theta.dtype
         self.normal = _stack_banks([normal_bank]) if normal_bank is not None else ANFIS(9, 3, 2, dtype=dt)
+        # IK and N read the same next fingertips: one bank of 12 + 9 + 9 systems evaluates the joints and
+        # the normals there (and the normals of a second set of fingertips: the export's input normals)
+        # in one call, the systems' arithmetic the same as in ``ik`` and ``normal``; banks of two
+        # structures cannot be stacked and are called one after the other
+        self.ikn_stacked = self.has_normals and self.ik.structure() == self.normal.structure()
+        self.ikn = _stack_banks([self.ik, self.normal, self.normal]) if self.ikn_stacked else self.ik
         self.feasibility = feasibility if feasibility is not None else Feasibility(None, dtype=dt)
         if pp_frame not in PP_FRAMES:
             raise ValueError(f"expected pp_frame in {PP_FRAMES}, got {pp_frame!r}")
@@ -201,28 +216,35 @@ class ANFISPlanner(nn.Module):
         dtype = self.pp.consequent.theta.dtype
         self.register_buffer("pp_finger", torch.arange(len(PP_KEYS) * 9) % 9 // 3)  # (6 * 9,)
         self.register_buffer("ik_finger", torch.arange(N_FINGERS * N_JOINTS) // N_JOINTS)  # (12,)
+        # rows of [next fingertips, the same in the PP frame, other fingertips in the PP frame] (3 F) that
+        # feed the 12 + 9 + 9 systems of ``ikn``; ``ikn_rows_2``: the next ones twice (:meth:`plan`)
+        n_rows = self.pp_finger[:9]
+        self.register_buffer("ikn_rows", torch.cat([self.ik_finger, N_FINGERS + n_rows, 2 * N_FINGERS + n_rows]))
+        self.register_buffer("ikn_rows_2", torch.cat([self.ik_finger, N_FINGERS + n_rows, N_FINGERS + n_rows]))
         self.register_buffer("input_lower", input_lower.detach().to(dtype).clone())
         self.register_buffer("input_upper", input_upper.detach().to(dtype).clone())
 
     def forward(self, fingertips: Tensor, axis: int, sense: int) -> Tuple[Tensor, Tensor]:
         """``fingertips (B, F, 3), axis, sense -> (fingertips_next (B, F, 3), joints (B, F, J))``."""
         self._check_fingertips(fingertips)
-        if axis < 0 or axis > 2 or (sense != 1 and sense != -1):
-            raise ValueError("expected axis in (0, 1, 2) and sense in (-1, 1), got "
-                             + str(axis) + " and " + str(sense))
-        key = 2 * axis + (1 if sense > 0 else 0)
+        key = self._key(axis, sense)
         pp_all, rel = self._pp_all(fingertips)  # (B, 6 * 9)
-        return self._ik_of(fingertips, rel, pp_all.narrow(1, key * self.n_pp, self.n_pp))
+        nxt = self._next(fingertips, rel, pp_all.narrow(1, key * self.n_pp, self.n_pp))
+        return nxt, self._ik(nxt)
 
     def forward_bank(self, fingertips: Tensor, bank: Tensor) -> Tuple[Tensor, Tensor]:
         """:meth:`forward` with the PP bank as a tensor: ``bank`` () or (1,) int64,
         ``2 * axis + (sense > 0)`` (:func:`pp_key`).  The same ops as :meth:`forward`,
         with a gather for the bank, so that ``torch.export`` keeps it an input."""
         self._check_fingertips(fingertips)
-        pp_all, rel = self._pp_all(fingertips)  # (B, 6 * 9)
-        b = fingertips.size(0)
-        pp = pp_all.view(b, -1, self.n_pp).index_select(1, bank.reshape(1)).view(b, self.n_pp)
-        return self._ik_of(fingertips, rel, pp)
+        nxt = self._next_bank(fingertips, bank)
+        return nxt, self._ik(nxt)
+
+    def _key(self, axis: int, sense: int) -> int:
+        if axis < 0 or axis > 2 or (sense != 1 and sense != -1):
+            raise ValueError("expected axis in (0, 1, 2) and sense in (-1, 1), got "
+                             + str(axis) + " and " + str(sense))
+        return 2 * axis + (1 if sense > 0 else 0)
 
     def _check_fingertips(self, fingertips: Tensor) -> None:
         if fingertips.dim() != 3 or fingertips.size(1) != 3 or fingertips.size(2) != 3:
@@ -231,33 +253,66 @@ class ANFISPlanner(nn.Module):
     def _pp_all(self, fingertips: Tensor) -> Tuple[Tensor, Tensor]:
         """All six PP banks at once: ``(B, F, 3) -> ((B, 6 * 9), rel (B, F, 3))``, ``rel`` the
         fingertips in the PP frame."""
-        rel = fingertips
-        if self.pp_frame_code != 0:
-            rel = fingertips - frame_origin(fingertips, self.pp_frame_code)  # (B, F, 3)
+        rel = self._rel(fingertips)
         return self.pp(rel.index_select(1, self.pp_finger)), rel
 
-    def _ik_of(self, fingertips: Tensor, rel: Tensor, pp: Tensor) -> Tuple[Tensor, Tensor]:
-        """One bank's PP outputs ``pp (B, 9)`` -> next fingertips ``(B, F, 3)`` and joints ``(B, F, J)``."""
-        b = fingertips.size(0)
-        nxt = pp.reshape(b, 3, 3)  # (B, F, 3)
+    def _rel(self, fingertips: Tensor) -> Tensor:
+        """``(B, F, 3) -> (B, F, 3)`` the fingertips in the PP frame."""
+        if self.pp_frame_code != 0:
+            return fingertips - frame_origin(fingertips, self.pp_frame_code)
+        return fingertips
+
+    def _next(self, fingertips: Tensor, rel: Tensor, pp: Tensor) -> Tensor:
+        """One bank's PP outputs ``pp (B, 9)`` -> next fingertips ``(B, F, 3)``."""
+        nxt = pp.reshape(fingertips.size(0), 3, 3)  # (B, F, 3)
         if self.pp_residual:
-            nxt = nxt + fingertips
-        elif self.pp_frame_code != 0:
-            nxt = nxt + (fingertips - rel)
-        joints = self.ik(nxt.index_select(1, self.ik_finger)).reshape(b, 3, 4)  # (B, F, J)
-        return nxt, joints
+            return nxt + fingertips
+        if self.pp_frame_code != 0:
+            return nxt + (fingertips - rel)
+        return nxt
+
+    def _next_bank(self, fingertips: Tensor, bank: Tensor) -> Tensor:
+        """:meth:`_next` of the PP bank ``bank`` (() or (1,) int64): ``(B, F, 3) -> (B, F, 3)``."""
+        pp_all, rel = self._pp_all(fingertips)  # (B, 6 * 9)
+        b = fingertips.size(0)
+        pp = pp_all.view(b, -1, self.n_pp).index_select(1, bank.reshape(1)).view(b, self.n_pp)
+        return self._next(fingertips, rel, pp)
+
+    def _ik(self, nxt: Tensor) -> Tensor:
+        """``(B, F, 3) -> (B, F, J)`` the IK bank's joints."""
+        return self.ik(nxt.index_select(1, self.ik_finger)).reshape(nxt.size(0), 3, 4)
+
+    def _unit(self, n: Tensor) -> Tensor:
+        return n / torch.linalg.vector_norm(n, dim=-1, keepdim=True).clamp_min(1e-12)
+
+    def _raw_normals(self, fingertips: Tensor, rel: Tensor) -> Tensor:
+        """``(B, F, 3)``, the same in the PP frame -> ``(B, F, 3)`` outward normals, not yet unit."""
+        if self.has_normals:
+            return self.normal(rel.index_select(1, self.pp_finger.narrow(0, 0, 9))).reshape(fingertips.size(0), 3, 3)
+        return fingertips - fingertips.mean(1, keepdim=True)
+
+    def _ik_normals(self, nxt: Tensor, other: Optional[Tensor] = None) -> Tuple[Tensor, Tensor, Tensor]:
+        """``nxt (B, F, 3) -> (joints (B, F, J), unit normals (B, F, 3), unit normals of other (B, F, 3))``:
+        :meth:`_ik` and :meth:`normals` of the next fingertips (and :meth:`normals` of ``other``, or of
+        ``nxt`` again when ``None``), in one call of the stacked IK + N + N bank where they stack."""
+        rel = self._rel(nxt)
+        if self.ikn_stacked:
+            b = nxt.size(0)
+            if other is None:
+                x = torch.cat([nxt, rel], 1).index_select(1, self.ikn_rows_2)
+            else:
+                x = torch.cat([nxt, rel, self._rel(other)], 1).index_select(1, self.ikn_rows)
+            out = self.ikn(x)  # (B, 12 + 9 + 9)
+            n = self._unit(out.narrow(1, 12, 18).reshape(b, 2, 3, 3))
+            return out.narrow(1, 0, 12).reshape(b, 3, 4), n[:, 0], n[:, 1]
+        n = self._unit(self._raw_normals(nxt, rel))
+        return self._ik(nxt), n, (n if other is None else self.normals(other))
 
     @torch.jit.export
     def normals(self, fingertips: Tensor) -> Tensor:
         """``(B, F, 3) -> (B, F, 3)`` unit outward contact normals of the held object, as learned
         (or pointing away from the fingertip centroid, without a normal bank)."""
-        centroid = fingertips.mean(1, keepdim=True)
-        if self.has_normals:
-            rel = fingertips - frame_origin(fingertips, self.pp_frame_code) if self.pp_frame_code != 0 else fingertips
-            n = self.normal(rel.index_select(1, self.pp_finger.narrow(0, 0, 9))).reshape(fingertips.size(0), 3, 3)
-        else:
-            n = fingertips - centroid
-        return n / torch.linalg.vector_norm(n, dim=-1, keepdim=True).clamp_min(1e-12)
+        return self._unit(self._raw_normals(fingertips, self._rel(fingertips)))
 
     @torch.jit.export
     def plan(self, fingertips: Tensor, axis: int, sense: int) -> Tuple[Tensor, Tensor, Tensor, Tensor]:
@@ -266,10 +321,24 @@ class ANFISPlanner(nn.Module):
         ``fingertips (B, F, 3), axis, sense -> (fingertips_next (B, F, 3), joints (B, F, J),
         normals_next (B, F, 3), reason (B,) int64)``: ``reason`` 0 where the step is feasible,
         else the :class:`~.analytical.StopReason` the analytical planner would stop with.
+        The same values as :meth:`forward`, :meth:`normals` of its fingertips and
+        :class:`Feasibility` on them, with the IK and N banks in one call.
         """
-        nxt, joints = self.forward(fingertips, axis, sense)
-        normal = self.normals(nxt)
+        self._check_fingertips(fingertips)
+        key = self._key(axis, sense)
+        pp_all, rel = self._pp_all(fingertips)  # (B, 6 * 9)
+        nxt = self._next(fingertips, rel, pp_all.narrow(1, key * self.n_pp, self.n_pp))
+        joints, normal, _ = self._ik_normals(nxt)
         return nxt, joints, normal, self.feasibility(nxt, joints, normal)
+
+    def plan_bank(self, fingertips: Tensor, bank: Tensor) -> Tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
+        """:meth:`plan` with the PP bank as a tensor (see :meth:`forward_bank`), and the normals of the
+        input fingertips (:meth:`normals`; the same bank call): ``(fingertips_next, joints, normals_next,
+        reason, normals (B, F, 3))``."""
+        self._check_fingertips(fingertips)
+        nxt = self._next_bank(fingertips, bank)
+        joints, normal, normal_in = self._ik_normals(nxt, fingertips)
+        return nxt, joints, normal, self.feasibility(nxt, joints, normal), normal_in
 
     @torch.jit.export
     def in_range(self, fingertips: Tensor) -> Tensor:

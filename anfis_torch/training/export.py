@@ -109,10 +109,8 @@ class PlannerProgram(nn.Module):
         self.planner = planner
 
     def forward(self, fingertips: Tensor, bank: Tensor) -> Tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor]:
-        nxt, joints = self.planner.forward_bank(fingertips, bank)
-        normal = self.planner.normals(nxt)
-        reason = self.planner.feasibility(nxt, joints, normal)
-        return nxt, joints, normal, reason, self.planner.in_range(fingertips), self.planner.normals(fingertips)
+        nxt, joints, normal, reason, normal_in = self.planner.plan_bank(fingertips, bank)
+        return nxt, joints, normal, reason, self.planner.in_range(fingertips), normal_in
 
 
 def export_planner_pt2(planner: ANFISPlanner, path: Path, aoti: bool = False) -> torch.export.ExportedProgram:
