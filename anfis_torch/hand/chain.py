@@ -300,7 +300,8 @@ def _unbind(x: Tensor, dim: int) -> List[Tensor]:
 def _walk(qf: Tensor, c: ChainParams, keep: bool) -> Tuple[Tensor, Tensor, List[Tensor], List[Tensor]]:
     """World rotation (B, F, 3, 3) and origin (B, F, 3, 1) of the last joint frame, and,
     when ``keep``, the lists of all J of them (each frame after its joint's rotation)."""
-    m = c.rot + _sin(qf)[..., None, None] * c.rot_k + (1.0 - _cos(qf))[..., None, None] * c.rot_k2  # (B, F, J, 3, 3)
+    q = qf[..., None, None]  # (B, F, J, 1, 1)
+    m = c.rot + _sin(q) * c.rot_k + (1.0 - _cos(q)) * c.rot_k2  # (B, F, J, 3, 3)
     ms = _unbind(m, 2)  # J of (B, F, 3, 3)
     ts = _unbind(c.trans, 1)  # J of (F, 3, 1)
     w = ms[0]  # (B, F, 3, 3)

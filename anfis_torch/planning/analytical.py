@@ -301,12 +301,10 @@ def friction_margin(p: Tensor, inward: Tensor, cos_cone: float, force_closure: b
     lam, vec = torch.linalg.eigh(torch.matmul(nt, inward))  # (B, 3), (B, 3, 3) ascending
     rhs = (f + reg) * g.transpose(-1, -2) - torch.matmul(nt, (inward * p).sum(-1, keepdim=True))  # (B, 3, 1)
     c = torch.matmul(vec, torch.matmul(vec.transpose(-1, -2), rhs) / ((f + reg) - lam).unsqueeze(-1))  # (B, 3, 1)
-    axis = vec[..., 2]  # (B, 3) principal direction of the normals
-    side = torch.sign((inward * axis[:, None]).sum(-1, keepdim=True))  # (B, F, 1)
-    # both force systems' directions fitted to the cones at once: (B, 2, F, 3)
-    direction = torch.stack([c.transpose(-1, -2) - p, side * axis[:, None]], 1)
-    d = direction / torch.linalg.vector_norm(direction, dim=-1, keepdim=True).clamp_min(1e-12)
-    return ((d * inward[:, None]).sum(-1) - cos_cone).amin(-1).amax(-1)
+    axis = vec.select(-1, 2)  # (B, 3) principal direction of the normals
+    # parallel forces: finger i pushes along sign(s_i) axis, s_i = axis . d_i, at cos = |s_i| to its normal
+    parallel = (inward * axis.unsqueeze(1)).sum(-1).abs().amin(-1) - cos_cone  # (B,)
+    return torch.maximum(_cone_fit(c.transpose(-1, -2) - p, inward, cos_cone), parallel)
 
 
 def check_state(
@@ -344,11 +342,12 @@ def check_state(
     # the per-finger "below a bound" checks in one comparison (few ops: this runs at batch 1 in
     # the learned planner's step): JOINT_LIMIT, COLLISION, PALM, FINGERTIP_EDGE
     low = torch.stack([margin, tip_distances(p), palm_gap, (contact_dir * pad).sum(-1)], 1)  # (B, 4, F = 3)
-    bound = torch.tensor([opt.joint_margin, opt.min_dist, opt.tip_radius, opt.cos_cap], dtype=p.dtype, device=p.device)
+    bound = torch.tensor([[opt.joint_margin], [opt.min_dist], [opt.tip_radius], [opt.cos_cap]], dtype=p.dtype,
+                         device=p.device)  # (4, 1)
     checks = [
         (residual > opt.ik_tol).any(-1, keepdim=True),
         (friction_margin(p, friction_dir, opt.cos_cone, opt.force_closure) < 0).unsqueeze(1),
-        (low < bound[:, None]).any(-1),
+        (low < bound).any(-1),
     ]
     codes = [2, 4, 3, 6, 7, 8]  # IK_RESIDUAL, FRICTION, JOINT_LIMIT, COLLISION, PALM, FINGERTIP_EDGE
     if area0 is not None:

@@ -303,8 +303,8 @@ class ANFISPlanner(nn.Module):
             else:
                 x = torch.cat([nxt, rel, self._rel(other)], 1).index_select(1, self.ikn_rows)
             out = self.ikn(x)  # (B, 12 + 9 + 9)
-            n = self._unit(out.narrow(1, 12, 18).reshape(b, 2, 3, 3))
-            return out.narrow(1, 0, 12).reshape(b, 3, 4), n[:, 0], n[:, 1]
+            n_next, n_other = self._unit(out.narrow(1, 12, 18).reshape(b, 2, 3, 3)).unbind(1)
+            return out.narrow(1, 0, 12).reshape(b, 3, 4), n_next, n_other
         n = self._unit(self._raw_normals(nxt, rel))
         return self._ik(nxt), n, (n if other is None else self.normals(other))
 
