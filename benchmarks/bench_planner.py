@@ -152,16 +152,18 @@ def main() -> None:
     load = os.getloadavg()
     print(f"one planner iteration, batch 1, 1 thread, torch {torch.__version__}, load {load[0]:.1f} / {load[1]:.1f} "
           f"(1 / 5 min) on {os.cpu_count()} cores (paper: ANFIS 4.8 ms, analytical 1.0 ms)")
-    print(f"{'planner':<24}{'forward us':>11}{'plan us':>9}{'p90 us':>8}{'CPU us':>8}{'vs analytical':>15}")
+    print(f"{'planner':<24}{'forward us':>11}{'plan us':>9}{'p90 us':>8}{'mean us':>9}{'CPU us':>8}{'vs analytical':>15}")
     med_ana = statistics.median(ana.wall)
     for name, fwd, plan in rows:
         f_txt = f"{statistics.median(fwd.wall):>11.1f}" if fwd is not None else f"{'-':>11}"
         med = statistics.median(plan.wall)
         p90 = sorted(plan.wall)[int(0.9 * len(plan.wall))]
-        print(f"{name:<24}{f_txt}{med:>9.1f}{p90:>8.1f}{plan.cpu:>8.1f}{med / med_ana:>14.2f}x")
+        print(f"{name:<24}{f_txt}{med:>9.1f}{p90:>8.1f}{statistics.mean(plan.wall):>9.1f}{plan.cpu:>8.1f}"
+              f"{med / med_ana:>14.2f}x")
     print(f"{'analytical torch step':<24}{'-':>11}{med_ana:>9.1f}{sorted(ana.wall)[int(0.9 * len(ana.wall))]:>8.1f}"
-          f"{ana.cpu:>8.1f}{1.0:>14.2f}x")
-    print("plan: the step and the analytical planner's checks on it (what deploy calls); CPU: process time per call")
+          f"{statistics.mean(ana.wall):>9.1f}{ana.cpu:>8.1f}{1.0:>14.2f}x")
+    print("plan: the step and the analytical planner's checks on it (what deploy calls); forward, plan, p90: wall "
+          "time per call (median; forward: PP and IK only); mean: mean wall time; CPU: process time per call (mean)")
 
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
