@@ -318,25 +318,15 @@ class FusedEpoch:
             self.yty = (self.y_native.to(torch.float64) ** 2).sum(1)  # (S,)
             mid, half = _centring(m)
             self.mid, self.half = mid.to(ref.dtype).contiguous(), half.to(ref.dtype).contiguous()
-            # the fixed regressor pairs (S, N, NPP), as the torch path's reg_pairs, zero padded to a
-            # multiple of 64 bytes (the C code's vector width)
-            p = m.consequent.n_params
-            pf, ps, _ = symmetric_pairs(p)
-            xa = torch.ones(m.n_systems, p, self.n, dtype=ref.dtype)  # (S, P, N)
-            if m.order == 1:
-                torch.div(self.x_native - self.mid.unsqueeze(-1), self.half.unsqueeze(-1), out=xa[:, :-1])
-            cols = torch.cat([xa[:, pf] * xa[:, ps], xa * self.y_native.unsqueeze(1)], 1)  # (S, NP, N)
-            lanes = 64 // ref.element_size()
-            self.reg_native = torch.zeros(m.n_systems, self.n, -(-cols.shape[1] // lanes) * lanes, dtype=ref.dtype)
-            self.reg_native[:, :, :cols.shape[1]] = cols.transpose(1, 2)
         self.xt, self.yt = [self.x_native], [self.y_native]  # one "chunk": the C code blocks it
         # keep: pass 1 writes log t^2 and the grades, (S, blocks, 2, D*M, block), so that pass 2 skips
         # log and exp (measured on the paper's workload: pass 2 about 2 ms (float32) and 9 ms (float64)
         # faster per epoch, pass 1 under 1 ms slower)
-        bt = self.native.block
+        bt = self.native.block(ref.dtype)
         self.kept_native = torch.empty(m.n_systems, -(-self.n // bt) * 2 * m.n_inputs * m.n_mfs * bt,
                                        dtype=ref.dtype) if self.keep else None
-        self.n_reg = pf.numel()
+        p = m.consequent.n_params
+        self.n_reg = p * (p + 1) // 2  # the regressor pairs x'_p x'_q (p <= q); the C code forms them
         self.basis = regressor_basis(m).to(torch.float64)  # (S, RP, RP)
         self.block = _rule_basis(m).to(torch.float64)  # (S, P, P)
         self.index = gram_index(m)  # (RP, RP)
@@ -386,8 +376,7 @@ class FusedEpoch:
             self.quadratic.update()
         if self.native is not None:
             kept = None if self.kept_native is None else self.kept_native.data_ptr()
-            if self.native.gram(self.x_native.dtype)(*self._native_args(), self.reg_native.data_ptr(),
-                                                       pair_sums.data_ptr(), kept) != 0:
+            if self.native.gram(self.x_native.dtype)(*self._native_args(), pair_sums.data_ptr(), kept) != 0:
                 raise MemoryError("native kernel: out of memory for its block buffers")
         for i in range(0 if self.native is not None else self.n_chunks):
             nu, wbar, _ = self._strengths(i)

@@ -53,7 +53,7 @@ FLAGS = ["-O2", "-ftree-vectorize", "-fvect-cost-model=dynamic", "-march=native"
 #: glibc's vector exp/log (libmvec), tried first
 MVEC = (["-DANFIS_MVEC", "-fopenmp-simd"], ["-lmvec", "-lm"])
 #: the interface version the source reports (``anfis_native_version``)
-VERSION = 4
+VERSION = 5
 _OFF = ("0", "false", "off", "no")
 
 
@@ -72,10 +72,9 @@ class NativeLibrary:
     built: bool
     variant: str
 
-    @property
-    def block(self) -> int:
-        """Samples per block of the C code (the layout of what pass 1 keeps for pass 2)."""
-        return int(self.lib.anfis_native_block())
+    def block(self, dtype: torch.dtype) -> int:
+        """Samples per block of the C code in ``dtype`` (the layout of what pass 1 keeps for pass 2)."""
+        return int(self.lib.anfis_native_block(torch.empty((), dtype=dtype).element_size()))
 
     def gram(self, dtype: torch.dtype):
         return self._fn("anfis_gram", dtype)
@@ -251,12 +250,13 @@ def _build_or_load(cc: Optional[str]) -> NativeLibrary:
 
 def _open(path) -> ctypes.CDLL:
     lib = ctypes.CDLL(str(path))
+    lib.anfis_native_block.argtypes = [ctypes.c_int]
     if lib.anfis_native_version() != VERSION:
         raise OSError(f"expected interface version {VERSION}, got {lib.anfis_native_version()}")
     i, lg, p = ctypes.c_int, ctypes.c_long, ctypes.c_void_p
     for t in ("f32", "f64"):
         g = getattr(lib, f"anfis_gram_{t}")
-        g.argtypes = [i, i, i, i, lg] + [p] * 7 + [i, p, p, p]
+        g.argtypes = [i, i, i, i, lg] + [p] * 7 + [i, p, p]
         g.restype = i
         b = getattr(lib, f"anfis_backward_{t}")
         b.argtypes = [i, i, i, i, lg] + [p] * 7 + [i, p, p, p, p]

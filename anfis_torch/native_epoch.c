@@ -34,8 +34,10 @@ float expf(float);
 float logf(float);
 #endif
 
-/* samples per block: the working set of a block stays in the L1 cache */
-#define BT 128
+/* samples per block, per type (BT_F32, BT_F64): the working set of a block, the same bytes in
+ * both types, stays in the L1/L2 caches, and the Gram tiles run 16 vectors long */
+#define BT_F32 256
+#define BT_F64 128
 
 /* The elementwise chains are built without contraction (-ffp-contract=off), one rounding per
  * operation as torch's elementwise kernels, so that the grades and strengths match the torch
@@ -58,27 +60,32 @@ static long anfis_ipow(long base, int e) {
 }
 
 #define REAL float
+#define BT BT_F32
 #define TSFX f32
 #define EXP expf
 #define LOG logf
 #include "native_epoch.inc"
 #undef REAL
+#undef BT
 #undef TSFX
 #undef EXP
 #undef LOG
 
 #define REAL double
+#define BT BT_F64
 #define TSFX f64
 #define EXP exp
 #define LOG log
 #include "native_epoch.inc"
 #undef REAL
+#undef BT
 #undef TSFX
 #undef EXP
 #undef LOG
 
 /* the interface version native.py checks (bump when a signature changes) */
-int anfis_native_version(void) { return 4; }
+int anfis_native_version(void) { return 5; }
 
-/* samples per block (the layout of what anfis_gram keeps for anfis_backward) */
-int anfis_native_block(void) { return BT; }
+/* samples per block for a REAL of real_bytes bytes (the layout of what anfis_gram keeps for
+ * anfis_backward) */
+int anfis_native_block(int real_bytes) { return real_bytes == 4 ? BT_F32 : BT_F64; }

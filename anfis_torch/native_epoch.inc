@@ -70,10 +70,16 @@ static void F(grades)(int D, int M, const REAL *ia, const REAL *cia, const REAL 
                 REAL v = sh[b] - (REAL)60;
                 sh[b] = v > 0 ? v : (REAL)0;
             }
+            /* e^(z - shift) first, then the divisions in a loop of their own: with the call to
+             * EXP in the same loop each division waited for its exponential (latency-bound) */
             for (int m = 0; m < M; m++) {
                 const REAL *zk = z0 + m * BT;
                 REAL *uk = mu + (d * M + m) * BT;
-                for (int b = 0; b < BT; b++) uk[b] = (REAL)1 / (EXP(zk[b] - sh[b]) + (REAL)1);
+                for (int b = 0; b < BT; b++) uk[b] = EXP(zk[b] - sh[b]);
+            }
+            for (int m = 0; m < M; m++) {
+                REAL *uk = mu + (d * M + m) * BT;
+                for (int b = 0; b < BT; b++) uk[b] = (REAL)1 / (uk[b] + (REAL)1);
             }
         }
         REAL *tot = sh; /* the shift is spent: its row holds the totals now */
@@ -139,51 +145,78 @@ static void F(regressors)(int D, int P, const REAL *xb, const REAL *mid, const R
     for (int b = 0; b < BT; b++) xr[(P - 1) * BT + b] = (REAL)1;
 }
 
-/* acc (U, NPP) float64 += pairs (U, nb) @ regp (nb, NPP): register tiles of 6 rows (then 3,
- * then 1) times one vector of columns, summed over the block in REAL (accumulators named one by
- * one: an array of them would live in memory), added to the float64 lanes of acc */
-#define GRAM_ROW(k) const REAL *p##k = pairs + (u + k) * BT; F(vec) a##k = {0}
-#define GRAM_FMA(k) a##k += p##k[b] * r
-#define GRAM_OUT(k)                                                                          \
-    do {                                                                                     \
-        double *o_ = acc + (u + k) * NPP + jc;                                               \
-        for (int j = 0; j < VW; j++) o_[j] += a##k[j];                                       \
-    } while (0)
-#define GRAM_LOAD_R F(vec) r; memcpy(&r, regp + (long)b * NPP + jc, sizeof r)
+/* lanes (U * NC, VW) float64 += the lanes of pairs (U, BT) times cols (NC, BT), row by row: for
+ * each strength pair u and regressor pair j, the block's products pairs[u] * cols[j] summed in
+ * VW lanes (the vector runs over the samples), in REAL, then added to the float64 lanes (the
+ * caller sums the lanes once per system).  Register tiles of 3 rows times 4 columns (12
+ * independent FMA chains, 7 loads per 12 FMAs; then 3 x 1, 1 x 4, 1 x 1); nothing is transposed
+ * and nothing padded.  The samples of a block past its end must have zero cols. */
+#define GRAM_ACC(k, l) F(vec) a##k##l = {0}
+#define GRAM_LD(v, src) F(vec) v; memcpy(&v, (src) + b, sizeof v)
+#define GRAM_OUT(k, l) F(lanes_add)(lanes + ((u + k) * NC + j + l) * VW, a##k##l)
 
-ANFIS_FMA static void F(gram_block)(long U, int NPP, int nb, const REAL *pairs, const REAL *regp, double *acc) {
-    for (int jc = 0; jc < NPP; jc += VW) {
-        long u = 0;
-        for (; u + 6 <= U; u += 6) {
-            GRAM_ROW(0); GRAM_ROW(1); GRAM_ROW(2); GRAM_ROW(3); GRAM_ROW(4); GRAM_ROW(5);
-            for (int b = 0; b < nb; b++) {
-                GRAM_LOAD_R;
-                GRAM_FMA(0); GRAM_FMA(1); GRAM_FMA(2); GRAM_FMA(3); GRAM_FMA(4); GRAM_FMA(5);
+/* out (VW,) float64 += the lanes of v */
+static inline void F(lanes_add)(double *out, F(vec) v) {
+    for (int i = 0; i < VW; i++) out[i] += (double)v[i];
+}
+
+ANFIS_FMA static void F(gram_block)(long U, int NC, const REAL *pairs, const REAL *cols, double *lanes) {
+    long u = 0;
+    for (; u + 3 <= U; u += 3) {
+        const REAL *p0 = pairs + u * BT, *p1 = p0 + BT, *p2 = p1 + BT;
+        int j = 0;
+        for (; j + 4 <= NC; j += 4) {
+            const REAL *c0 = cols + (long)j * BT, *c1 = c0 + BT, *c2 = c1 + BT, *c3 = c2 + BT;
+            GRAM_ACC(0, 0); GRAM_ACC(0, 1); GRAM_ACC(0, 2); GRAM_ACC(0, 3);
+            GRAM_ACC(1, 0); GRAM_ACC(1, 1); GRAM_ACC(1, 2); GRAM_ACC(1, 3);
+            GRAM_ACC(2, 0); GRAM_ACC(2, 1); GRAM_ACC(2, 2); GRAM_ACC(2, 3);
+            for (int b = 0; b < BT; b += VW) {
+                GRAM_LD(x0, p0); GRAM_LD(x1, p1); GRAM_LD(x2, p2);
+                GRAM_LD(y0, c0); GRAM_LD(y1, c1); GRAM_LD(y2, c2); GRAM_LD(y3, c3);
+                a00 += x0 * y0; a01 += x0 * y1; a02 += x0 * y2; a03 += x0 * y3;
+                a10 += x1 * y0; a11 += x1 * y1; a12 += x1 * y2; a13 += x1 * y3;
+                a20 += x2 * y0; a21 += x2 * y1; a22 += x2 * y2; a23 += x2 * y3;
             }
-            GRAM_OUT(0); GRAM_OUT(1); GRAM_OUT(2); GRAM_OUT(3); GRAM_OUT(4); GRAM_OUT(5);
+            GRAM_OUT(0, 0); GRAM_OUT(0, 1); GRAM_OUT(0, 2); GRAM_OUT(0, 3);
+            GRAM_OUT(1, 0); GRAM_OUT(1, 1); GRAM_OUT(1, 2); GRAM_OUT(1, 3);
+            GRAM_OUT(2, 0); GRAM_OUT(2, 1); GRAM_OUT(2, 2); GRAM_OUT(2, 3);
         }
-        for (; u + 3 <= U; u += 3) {
-            GRAM_ROW(0); GRAM_ROW(1); GRAM_ROW(2);
-            for (int b = 0; b < nb; b++) {
-                GRAM_LOAD_R;
-                GRAM_FMA(0); GRAM_FMA(1); GRAM_FMA(2);
+        for (; j < NC; j++) {
+            const REAL *c0 = cols + (long)j * BT;
+            GRAM_ACC(0, 0); GRAM_ACC(1, 0); GRAM_ACC(2, 0);
+            for (int b = 0; b < BT; b += VW) {
+                GRAM_LD(x0, p0); GRAM_LD(x1, p1); GRAM_LD(x2, p2); GRAM_LD(y0, c0);
+                a00 += x0 * y0; a10 += x1 * y0; a20 += x2 * y0;
             }
-            GRAM_OUT(0); GRAM_OUT(1); GRAM_OUT(2);
+            GRAM_OUT(0, 0); GRAM_OUT(1, 0); GRAM_OUT(2, 0);
         }
-        for (; u < U; u++) {
-            GRAM_ROW(0);
-            for (int b = 0; b < nb; b++) {
-                GRAM_LOAD_R;
-                GRAM_FMA(0);
+    }
+    for (; u < U; u++) {
+        const REAL *p0 = pairs + u * BT;
+        int j = 0;
+        for (; j + 4 <= NC; j += 4) {
+            const REAL *c0 = cols + (long)j * BT, *c1 = c0 + BT, *c2 = c1 + BT, *c3 = c2 + BT;
+            GRAM_ACC(0, 0); GRAM_ACC(0, 1); GRAM_ACC(0, 2); GRAM_ACC(0, 3);
+            for (int b = 0; b < BT; b += VW) {
+                GRAM_LD(x0, p0); GRAM_LD(y0, c0); GRAM_LD(y1, c1); GRAM_LD(y2, c2); GRAM_LD(y3, c3);
+                a00 += x0 * y0; a01 += x0 * y1; a02 += x0 * y2; a03 += x0 * y3;
             }
-            GRAM_OUT(0);
+            GRAM_OUT(0, 0); GRAM_OUT(0, 1); GRAM_OUT(0, 2); GRAM_OUT(0, 3);
+        }
+        for (; j < NC; j++) {
+            const REAL *c0 = cols + (long)j * BT;
+            GRAM_ACC(0, 0);
+            for (int b = 0; b < BT; b += VW) {
+                GRAM_LD(x0, p0); GRAM_LD(y0, c0);
+                a00 += x0 * y0;
+            }
+            GRAM_OUT(0, 0);
         }
     }
 }
-#undef GRAM_ROW
-#undef GRAM_FMA
+#undef GRAM_ACC
+#undef GRAM_LD
 #undef GRAM_OUT
-#undef GRAM_LOAD_R
 
 /* lanes (VW,) float64 += the lanes of sum over the block of a[b] * c[b] (BT samples, in REAL) */
 ANFIS_FMA static void F(dot_block)(const REAL *a, const REAL *c, double *lanes) {
@@ -222,21 +255,21 @@ static REAL *F(arena)(long rows) {
     return (REAL *)aligned_alloc(64, bytes ? bytes : 64);
 }
 
-/* Pass 1.  x (S, D, N), y (S, N); a, b, c (S, D, M); mid, half (S, D) (unused here); P = 1 or
- * D + 1; reg_pairs (S, N, NPP): each sample's regressor pairs x'_p x'_q (p <= q), then x'_p y,
- * zero padded to NPP = NP rounded up to 64 bytes (fixed for a fit: FusedEpoch forms them once);
- * pair_sums (S, U, NP) float64, added to, NP = P (P + 1) / 2 + P; keep: NULL, or
- * (S, ceil(N / BT), 2, D*M, BT) out, each block's log t2 and mu for anfis_backward. */
+/* Pass 1.  x (S, D, N), y (S, N); a, b, c (S, D, M); mid, half (S, D): the centring; P = 1 or
+ * D + 1; pair_sums (S, U, NP) float64, added to, NP = P (P + 1) / 2 + P: per strength pair the
+ * sums of each sample's regressor pairs x'_p x'_q (p <= q, torch.triu_indices order), then
+ * x'_p y, formed block by block (as the torch path's reg_pairs, the same products); keep: NULL,
+ * or (S, ceil(N / BT), 2, D*M, BT) out, each block's log t2 and mu for anfis_backward. */
 int F(anfis_gram)(int S, int D, int M, int P, long N, const REAL *x, const REAL *y, const REAL *a,
                   const REAL *bp, const REAL *c, const REAL *mid, const REAL *half, int mask_floor,
-                  const REAL *reg_pairs, double *pair_sums, REAL *keep) {
+                  double *pair_sums, REAL *keep) {
     const int DM = D * M, Q = M * (M + 1) / 2, NP = P * (P + 1) / 2 + P;
-    const int NPP = (NP + VW - 1) / VW * VW;
     const long U = anfis_ipow(Q, D), U1 = anfis_ipow(Q, D - 1), nblocks = (N + BT - 1) / BT;
-    /* rows: xb D, yb 1, t t2 lt z mu nu 6 DM, sh 1, pn D*Q, buf0 buf1 2 U1, pairs U, ia cia bb 3 */
-    const long rows = D + 1 + 6L * DM + 1 + (long)D * Q + 2 * U1 + U + 3;
+    /* rows: xb D, yb 1, t t2 lt z mu nu 6 DM, sh 1, pn D*Q, buf0 buf1 2 U1, pairs U, ia cia bb 3,
+     * xr P, cols NP (the block's regressor pairs) */
+    const long rows = D + 1 + 6L * DM + 1 + (long)D * Q + 2 * U1 + U + 3 + P + NP;
     REAL *w = F(arena)(rows);
-    double *acc = (double *)malloc(sizeof(double) * (size_t)(U * NPP));
+    double *acc = (double *)malloc(sizeof(double) * (size_t)(U * NP * VW)); /* (U, NP, VW) lanes */
     if (!w || !acc) {
         free(w);
         free(acc);
@@ -245,15 +278,12 @@ int F(anfis_gram)(int S, int D, int M, int P, long N, const REAL *x, const REAL 
     REAL *xb = w, *yb = xb + D * BT, *t = yb + BT, *t2 = t + DM * BT, *lt = t2 + DM * BT,
          *z = lt + DM * BT, *mu = z + DM * BT, *nu = mu + DM * BT, *sh = nu + DM * BT,
          *pn = sh + BT, *buf0 = pn + (long)D * Q * BT, *buf1 = buf0 + U1 * BT, *pairs = buf1 + U1 * BT,
-         *ia = pairs + U * BT, *cia = ia + BT, *bb = cia + BT;
-    (void)mid;
-    (void)half;
+         *ia = pairs + U * BT, *cia = ia + BT, *bb = cia + BT, *xr = bb + BT, *cols = xr + (long)P * BT;
     for (int s = 0; s < S; s++) {
         const REAL *xs = x + (long)s * D * N, *ys = y + (long)s * N;
         F(premises)(DM, a + (long)s * DM, bp + (long)s * DM, c + (long)s * DM, ia, cia, bb);
         double *ps = pair_sums + (long)s * U * NP;
-        const REAL *regp = reg_pairs + (long)s * N * NPP;
-        memset(acc, 0, sizeof(double) * (size_t)(U * NPP));
+        memset(acc, 0, sizeof(double) * (size_t)(U * NP * VW));
         for (long n0 = 0; n0 < N; n0 += BT) {
             const int nb = N - n0 < BT ? (int)(N - n0) : BT;
             F(load_block)(D, N, n0, nb, xs, ys, xb, yb);
@@ -272,10 +302,24 @@ int F(anfis_gram)(int S, int D, int M, int P, long N, const REAL *x, const REAL 
                     }
             }
             F(chain)(D, Q, pn, buf0, buf1, pairs);
-            F(gram_block)(U, NPP, nb, pairs, regp + n0 * NPP, acc);
+            F(regressors)(D, P, xb, mid + (long)s * D, half + (long)s * D, xr);
+            { /* x'_p x'_q (p <= q), then x'_p y; zero past the block's end */
+                int j = 0;
+                for (int p = 0; p < P; p++)
+                    for (int q = p; q < P; q++, j++) {
+                        const REAL *xp = xr + p * BT, *xq = xr + q * BT;
+                        REAL *o = cols + (long)j * BT;
+                        for (int b = 0; b < BT; b++) o[b] = b < nb ? xp[b] * xq[b] : (REAL)0;
+                    }
+                for (int p = 0; p < P; p++, j++) {
+                    const REAL *xp = xr + p * BT;
+                    REAL *o = cols + (long)j * BT;
+                    for (int b = 0; b < BT; b++) o[b] = b < nb ? xp[b] * yb[b] : (REAL)0;
+                }
+            }
+            F(gram_block)(U, NP, pairs, cols, acc);
         }
-        for (long u = 0; u < U; u++)
-            for (int j = 0; j < NP; j++) ps[u * NP + j] += acc[u * NPP + j];
+        for (long u = 0; u < U * NP; u++) ps[u] += F(lane_sum)(acc + u * VW);
     }
     free(w);
     free(acc);
