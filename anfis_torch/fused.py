@@ -302,8 +302,8 @@ class FusedEpoch:
                               torch.empty(s, d, rules.pair_scratch, b, **kw) if rules.pair_scratch else None,
                               torch.empty(s, u, b, **kw)) for b in set(sizes)}
         self._pair_sums32 = None if ref.dtype == torch.float64 else torch.empty(s, u, self.n_reg + p, **kw)
-        self.basis = regressor_basis(model).to(torch.float64)  # (S, RP, RP)
-        self.block = _rule_basis(model).to(torch.float64)  # (S, P, P): T = I_R (x) block
+        self.basis = regressor_basis(model).to(torch.float64)  # (S, RP, RP): T
+        self.basis_t = self.basis.transpose(1, 2).contiguous()  # (S, RP, RP): T^T
         self.index = gram_index(model)  # (RP, RP)
 
     def _init_native(self, x: Tensor, y: Tensor) -> None:
@@ -327,8 +327,8 @@ class FusedEpoch:
                                        dtype=ref.dtype) if self.keep else None
         p = m.consequent.n_params
         self.n_reg = p * (p + 1) // 2  # the regressor pairs x'_p x'_q (p <= q); the C code forms them
-        self.basis = regressor_basis(m).to(torch.float64)  # (S, RP, RP)
-        self.block = _rule_basis(m).to(torch.float64)  # (S, P, P)
+        self.basis = regressor_basis(m).to(torch.float64)  # (S, RP, RP): T
+        self.basis_t = self.basis.transpose(1, 2).contiguous()  # (S, RP, RP): T^T
         self.index = gram_index(m)  # (RP, RP)
         self.quadratic = None
 
@@ -392,14 +392,11 @@ class FusedEpoch:
         ata = pair_sums[:, :, :self.n_reg].reshape(s, -1).index_select(1, self.index.flatten()).view(s, k, k)
         # A'^T y: sum_b wbar_r x'_p y = sum over r' of the pair sums of (r, r') (sum_r' wbar_r' = 1)
         aty = pair_sums[:, :, self.n_reg:].index_select(1, m.rules.pair_index.flatten()).view(s, r, r, p).sum(2)
-        # (S, RP, RP) and (S, R, P), in the centred basis
-        # back to the plain basis, T^T (.) T, one (P, P) block at a time (T = I_R (x) block):
-        # R^2 P^3 products instead of (R P)^3
-        bt = self.block.transpose(1, 2).unsqueeze(1)  # (S, 1, P, P)
-        # rows: block^T times each row block of P rows (S, R, P, RP); columns: each column block times block
-        ata = torch.matmul(bt, ata.view(s, r, p, k)).view(s, k, r, p)
-        ata = torch.matmul(ata, self.block.unsqueeze(1)).view(s, k, k)
-        aty = torch.matmul(bt, aty.unsqueeze(-1)).view(s, k)  # (S, R, P, 1) -> (S, RP)
+        # (S, RP, RP) and (S, R, P), in the centred basis; back to the plain basis, T^T (.) T, as two
+        # (S, RP, RP) products with the dense T (its zero blocks add exact zeros: the sums are those
+        # of the block by block form, to rounding; a few large products beat 3 R small ones per call)
+        ata = torch.bmm(torch.bmm(self.basis_t, ata), self.basis)
+        aty = torch.bmm(self.basis_t, aty.reshape(s, k, 1)).view(s, k)  # (S, RP)
         gram = GramAccumulator(s, k, device=dev) if into is None else into
         gram.add_sums(ata, aty, self.yty, self.n)
         return gram
