@@ -50,6 +50,13 @@ float logf(float);
 #define ANFIS_FMA
 #endif
 
+/* pass 2's loop body measured faster at -O3 (pass 1's Gram tiles slower: -O2 stays the default) */
+#if defined(__GNUC__) && !defined(__clang__)
+#define ANFIS_O3 __attribute__((optimize("O3", "fp-contract=off")))
+#else
+#define ANFIS_O3
+#endif
+
 #define ANFIS_CAT_(a, b) a##_##b
 #define ANFIS_CAT(a, b) ANFIS_CAT_(a, b)
 

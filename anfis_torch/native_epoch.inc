@@ -329,7 +329,7 @@ int F(anfis_gram)(int S, int D, int M, int P, long N, const REAL *x, const REAL 
 /* Pass 2.  As pass 1, with theta (S, R, P) the consequents in the centred basis; sse (S,)
  * and sums (S, D, M, 3) float64, added to (sse as sum of (2 e)^2 / 4, as FusedEpoch); kept:
  * NULL (recompute the grades) or what anfis_gram kept at the same premises. */
-int F(anfis_backward)(int S, int D, int M, int P, long N, const REAL *x, const REAL *y, const REAL *a,
+ANFIS_O3 int F(anfis_backward)(int S, int D, int M, int P, long N, const REAL *x, const REAL *y, const REAL *a,
                       const REAL *bp, const REAL *c, const REAL *mid, const REAL *half, int mask_floor,
                       const REAL *theta, double *sse, double *sums, const REAL *kept) {
     const int DM = D * M;
