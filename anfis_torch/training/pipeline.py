@@ -233,13 +233,6 @@ def _run(cfg: DictConfig) -> dict:
         callbacks.append(EpochProgress())
     trainer: L.Trainer = hydra.utils.instantiate(cfg.trainer, logger=logger, callbacks=callbacks,
                                                  default_root_dir=str(run_dir), enable_progress_bar=False)
-    cal = cfg.evaluation.get("stop_calibration")
-    if cal is not None:
-        tols, caps = list(cal.get("residual_tol_mm") or []), list(cal.get("cap_deg") or [])
-        if not tols or not caps or not all(isinstance(t, (int, float)) and t > 0 for t in tols) or \
-                not all(isinstance(c, (int, float)) and 0 < c <= 180 for c in caps):
-            raise ValueError("expected evaluation.stop_calibration.residual_tol_mm (mm) > 0 and cap_deg in (0, 180] as "
-                             f"non-empty lists, got {tols} and {caps}")
     ckpt = cfg.get("ckpt_path")
     if ckpt:
         log.info("resuming from %s", ckpt)
