@@ -8,8 +8,8 @@ full grid with the same number of MFs on every input, product T-norm, order 0 or
 or float64 on the CPU (:func:`supports_native`).  Everything else stays on the torch kernel.
 
 Build.  The first use in a process compiles the source with the system C compiler (``$CC``,
-else ``cc``, else ``gcc``; flags :data:`FLAGS`, glibc's libmvec for vector ``exp``/``log``
-where it links, else plain libm) into
+else ``cc``, else ``gcc``; flags :data:`FLAGS`; float64 ``exp``/``log`` of its own, inlined and
+vectorised; float32 from glibc's libmvec where it links, else plain libm) into
 ``$ANFIS_CACHE`` (default ``$XDG_CACHE_HOME/anfis_torch/native``, i.e.
 ``~/.cache/anfis_torch/native``) under a name hashed from the sources, the flags, the
 compiler's version and the CPU's flags; later processes load that file (milliseconds).  The
@@ -50,7 +50,7 @@ SOURCES = ("native_epoch.c", "native_epoch.inc")
 #: compiler flags; no -ffast-math: inf and nan keep their IEEE meaning (an input far from every
 #: MF overflows e^z to inf, which must give a zero grade)
 FLAGS = ["-O2", "-ftree-vectorize", "-fvect-cost-model=dynamic", "-march=native", "-mprefer-vector-width=512", "-ffp-contract=off", "-fno-math-errno", "-fPIC", "-shared", "-std=c11"]
-#: glibc's vector exp/log (libmvec), tried first
+#: glibc's vector expf/logf (libmvec, float32), tried first
 MVEC = (["-DANFIS_MVEC", "-fopenmp-simd"], ["-lmvec", "-lm"])
 #: the interface version the source reports (``anfis_native_version``)
 VERSION = 5

@@ -23,11 +23,9 @@
 #include <string.h>
 
 #ifdef ANFIS_MVEC
-/* glibc's libmvec: vector exp and log (at most 4 ulp), which gcc calls from vectorised loops */
-#pragma omp declare simd notinbranch
-double exp(double);
-#pragma omp declare simd notinbranch
-double log(double);
+/* glibc's libmvec: vector expf and logf (at most 4 ulp), which gcc calls from vectorised loops
+ * (float64 uses anfis_exp and anfis_log below: 2.6 ms of a 16.7 ms pass 1 faster on the paper's
+ * workload than libmvec's calls) */
 #pragma omp declare simd notinbranch
 float expf(float);
 #pragma omp declare simd notinbranch
@@ -66,25 +64,97 @@ static long anfis_ipow(long base, int e) {
     return r;
 }
 
+/* float64 exp and log of our own, in plain C that gcc inlines and vectorises (no call, no
+ * scalar fallback lanes): branch-free range reduction and a polynomial, each step an explicit
+ * fma() or one rounded operation, so the result does not hang on contraction flags. */
+static inline double anfis_asdouble(unsigned long long u) { double d; memcpy(&d, &u, sizeof d); return d; }
+static inline unsigned long long anfis_asuint(double d) { unsigned long long u; memcpy(&u, &d, sizeof u); return u; }
+
+/* e^x: x = n ln2 + r (|r| <= ln2 / 2, n by the round-to-nearest shift 1.5 * 2^52), e^r by its
+ * Taylor polynomial to r^13 (truncation under 5e-18 relative), then times 2^n1 2^n2 (n1 + n2 =
+ * n: the range down to the subnormals and up to the overflow).  x is clamped to +-750 first:
+ * e^x is then 0 below about -745 and inf above about 709.78, as libm's; nan stays nan. */
+static inline double anfis_exp(double x) {
+    const double shifter = 0x1.8p52, log2e = 0x1.71547652b82fep0;
+    const double ln2_hi = 0x1.62e42fee00000p-1, ln2_lo = 0x1.a39ef35793c76p-33;
+    double xc = x < -750.0 ? -750.0 : x;
+    xc = xc > 750.0 ? 750.0 : xc;
+    double kd = fma(xc, log2e, shifter);
+    long long n = (long long)(anfis_asuint(kd) - anfis_asuint(shifter));
+    kd = kd - shifter;
+    double r = fma(-kd, ln2_hi, xc);
+    r = fma(-kd, ln2_lo, r);
+    double p = 1.0 / 6227020800.0;
+    p = fma(p, r, 1.0 / 479001600.0);
+    p = fma(p, r, 1.0 / 39916800.0);
+    p = fma(p, r, 1.0 / 3628800.0);
+    p = fma(p, r, 1.0 / 362880.0);
+    p = fma(p, r, 1.0 / 40320.0);
+    p = fma(p, r, 1.0 / 5040.0);
+    p = fma(p, r, 1.0 / 720.0);
+    p = fma(p, r, 1.0 / 120.0);
+    p = fma(p, r, 1.0 / 24.0);
+    p = fma(p, r, 1.0 / 6.0);
+    p = fma(p, r, 0.5);
+    p = fma(p, r * r, r); /* e^r - 1 = r + r^2 (1/2 + r/6 + ...) */
+    p = p + 1.0;
+    long long n1 = n >> 1, n2 = n - n1;
+    double s1 = anfis_asdouble((unsigned long long)(n1 + 1023) << 52);
+    double s2 = anfis_asdouble((unsigned long long)(n2 + 1023) << 52);
+    double e = p * s1 * s2;
+    return x == x ? e : x;
+}
+
+/* log x for x > 0 (fdlibm's e_log.c without branches): x = 2^k m, m in [sqrt(2)/2, sqrt(2)),
+ * f = m - 1, s = f / (2 + f), log(1 + f) = f - f^2/2 + s (f^2/2 + R(s^2)); under 1 ulp.
+ * inf and nan give themselves (the kernel's inputs are >= 1e-30: no zero, subnormal or
+ * negative input reaches it). */
+static inline double anfis_log(double x) {
+    const double ln2_hi = 6.93147180369123816490e-01, ln2_lo = 1.90821492927058770002e-10;
+    const double lg1 = 6.666666666666735130e-01, lg2 = 3.999999999940941908e-01,
+                 lg3 = 2.857142874366239149e-01, lg4 = 2.222219843214978396e-01,
+                 lg5 = 1.818357216161805012e-01, lg6 = 1.531383769920937332e-01,
+                 lg7 = 1.479819860511658591e-01;
+    unsigned long long ix = anfis_asuint(x), off = 0x3fe6a09e667f3bcdULL; /* sqrt(2) / 2 */
+    long long k = (long long)(ix - off) >> 52;
+    double m = anfis_asdouble(ix - ((unsigned long long)k << 52));
+    double f = m - 1.0;
+    double s = f / (2.0 + f);
+    double z = s * s, w = z * z;
+    double t1 = w * fma(w, fma(w, lg6, lg4), lg2);
+    double t2 = z * fma(w, fma(w, fma(w, lg7, lg5), lg3), lg1);
+    double R = t2 + t1;
+    double hfsq = 0.5 * f * f;
+    double dk = (double)k;
+    double l = dk * ln2_hi - ((hfsq - (s * (hfsq + R) + dk * ln2_lo)) - f);
+    /* x itself where x is inf or nan, as a mask on the bits (a select here split the loop) */
+    unsigned long long keep = -(unsigned long long)(x < __builtin_inf());
+    return anfis_asdouble((anfis_asuint(l) & keep) | (ix & ~keep));
+}
+
 #define REAL float
+#define UINT unsigned int
 #define BT BT_F32
 #define TSFX f32
 #define EXP expf
 #define LOG logf
 #include "native_epoch.inc"
 #undef REAL
+#undef UINT
 #undef BT
 #undef TSFX
 #undef EXP
 #undef LOG
 
 #define REAL double
+#define UINT unsigned long long
 #define BT BT_F64
 #define TSFX f64
-#define EXP exp
-#define LOG log
+#define EXP anfis_exp
+#define LOG anfis_log
 #include "native_epoch.inc"
 #undef REAL
+#undef UINT
 #undef BT
 #undef TSFX
 #undef EXP

@@ -20,6 +20,18 @@ static void F(load_block)(int D, long N, long n0, int nb, const REAL *xs, const 
     for (int b = nb; b < BT; b++) yb[b] = ys[n0 + nb - 1];
 }
 
+/* max(q, floor) for q = t^2 (+0, positive or nan), on the bits (the order of non-negative
+ * floats is that of their bits): the same result as q < floor ? floor : q, but gcc cannot
+ * split the loop on it, so the LOG after it stays vectorised */
+static inline REAL F(floor_t2)(REAL q, REAL floor) {
+    UINT uq, uf;
+    memcpy(&uq, &q, sizeof q);
+    memcpy(&uf, &floor, sizeof floor);
+    uq = uq < uf ? uf : uq;
+    memcpy(&q, &uq, sizeof q);
+    return q;
+}
+
 /* Grades of one block, as GBellMF.training_grades: t = x / a - c / a, t2 = max(t^2, 1e-30),
  * z = b log t2, mu = 1 / (1 + e^(z - shift)), shift = max(min_m z - 60, 0) per input and
  * sample; nu (D*M, BT) = each input's grades over their sum.  With pieces (D*M*3, BT): the
@@ -38,7 +50,7 @@ static void F(grades)(int D, int M, const REAL *ia, const REAL *cia, const REAL 
                 REAL tv = xd[b] * iak - ck;
                 REAL q = tv * tv;
                 tk[b] = tv;
-                qk[b] = q < floor_t2 ? floor_t2 : q;
+                qk[b] = F(floor_t2)(q, floor_t2);
             }
         }
     }
@@ -51,7 +63,7 @@ static void F(grades)(int D, int M, const REAL *ia, const REAL *cia, const REAL 
             for (int b = 0; b < BT; b++) {
                 REAL tv = xd[b] * iak - ck;
                 REAL q = tv * tv;
-                q = q < floor_t2 ? floor_t2 : q;
+                q = F(floor_t2)(q, floor_t2);
                 REAL l = LOG(q);
                 tk[b] = tv;
                 qk[b] = q;
