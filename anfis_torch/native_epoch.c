@@ -139,12 +139,6 @@ static inline double anfis_log(double x) {
 #define EXP expf
 #define LOG logf
 #include "native_epoch.inc"
-#undef REAL
-#undef UINT
-#undef BT
-#undef TSFX
-#undef EXP
-#undef LOG
 
 #define REAL double
 #define UINT unsigned long long
@@ -153,12 +147,6 @@ static inline double anfis_log(double x) {
 #define EXP anfis_exp
 #define LOG anfis_log
 #include "native_epoch.inc"
-#undef REAL
-#undef UINT
-#undef BT
-#undef TSFX
-#undef EXP
-#undef LOG
 
 /* the interface version native.py checks (bump when a signature changes) */
 int anfis_native_version(void) { return 5; }

@@ -1,4 +1,5 @@
-/* One type's kernels: included by native_epoch.c with REAL, TSFX, EXP and LOG defined.
+/* One type's kernels: included by native_epoch.c with REAL, UINT, BT, TSFX, EXP and LOG defined
+ * (undefined again at the end of this file).
  * Buffers of a block are rows of BT samples: row k of a (K, BT) buffer starts at k * BT. */
 
 #define F(name) ANFIS_CAT(name, TSFX)
@@ -426,3 +427,10 @@ ANFIS_O3 int F(anfis_backward)(int S, int D, int M, int P, long N, const REAL *x
 
 #undef F
 #undef VW
+/* the instantiation's parameters end with it */
+#undef REAL
+#undef UINT
+#undef BT
+#undef TSFX
+#undef EXP
+#undef LOG
