@@ -39,29 +39,30 @@ from torch import Tensor
 from ..data.dataset import Dataset
 from ..hand import AllegroHand
 from ..planning import ANFISPlanner, AnalyticalSettings, Feasibility
+from .evaluation import rollout_learned
 
 __all__ = ["calibrate_stops", "feasibility_of", "first_refusal", "free_rollout"]
 
 
 @torch.no_grad()
-def free_rollout(planner: ANFISPlanner, p0: Tensor, axis: int, sense: int, n: int) -> tuple[Tensor, Tensor, Tensor]:
-    """``n`` steps of the learned planner from ``p0 (B, F, 3)`` without its checks.
+def free_rollout(planner: ANFISPlanner, hand: AllegroHand, p0: Tensor, axis: int, sense: int,
+                 n: int) -> tuple[Tensor, Tensor, Tensor]:
+    """``n`` steps of the learned planner from ``p0 (B, F, 3)`` without its checks
+    (:func:`~.evaluation.rollout_learned` with the checks switched off).
 
     Returns:
         the predicted states of every step: fingertips ``(B, n, F, 3)``, joints ``(B, n, F, J)``
         and contact normals ``(B, n, F, 3)`` (step ``k`` is what :meth:`ANFISPlanner.plan`
         returns for the fingertips after ``k`` steps).
     """
-    dtype = planner.input_lower.dtype
-    p = p0.to(dtype)
-    tips, joints, normals = [], [], []
-    for _ in range(n):
-        nxt, q = planner(p, axis, sense)
-        tips.append(nxt)
-        joints.append(q)
-        normals.append(planner.normals(nxt))
-        p = nxt
-    return torch.stack(tips, 1), torch.stack(joints, 1), torch.stack(normals, 1)
+    checks = planner.feasibility
+    planner.feasibility = Feasibility(None, dtype=planner.input_lower.dtype)
+    try:
+        run = rollout_learned(planner, hand, p0, axis, sense, n)
+    finally:
+        planner.feasibility = checks
+    dt = planner.input_lower.dtype
+    return run.fed_back[:, 1:].to(dt), run.joints[:, 1:].to(dt), run.normals[:, 1:].to(dt)
 
 
 def first_refusal(feasibility: Feasibility, tips: Tensor, joints: Tensor, normals: Tensor) -> Tensor:
@@ -118,7 +119,7 @@ def calibrate_stops(planner: ANFISPlanner, hand: AllegroHand, val: Optional[Data
     states = []
     for g in groups:
         for i, sense in enumerate((1, -1)):
-            states.append((free_rollout(planner, g["p0"], g["axis"], sense, g["n"]), g["ref"][:, i]))
+            states.append((free_rollout(planner, hand, g["p0"], g["axis"], sense, g["n"]), g["ref"][:, i]))
     dtype = planner.input_lower.dtype
     rows = []
     for tol in residual_tol_mm:

@@ -37,7 +37,7 @@ def test_the_first_refused_state_is_where_the_checked_rollout_stops(smoke_run, t
     for axis in range(3):
         for sense in (1, -1):
             checked = rollout_learned(_planner(out, report, feas), hand, p0, axis, sense, n)
-            tips, joints, normals = free_rollout(_planner(out, report), p0, axis, sense, n)
+            tips, joints, normals = free_rollout(_planner(out, report), hand, p0, axis, sense, n)
             got = first_refusal(feas, tips, joints, normals)
             assert got.tolist() == checked.n_steps.tolist(), (axis, sense)
             stops += got.tolist()
