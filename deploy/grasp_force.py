@@ -21,11 +21,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from anfis_torch.grip import squeeze_direction
+
 from .kinematics import PLANNER_FINGERS, HandModel
 
 __all__ = ["squeeze_offset"]
-
-_DAMPING = 1e-3  # m: damped least squares (the Jacobians' smallest singular values are ~5e-3 m/rad)
 
 
 def squeeze_offset(model: HandModel, q16: np.ndarray, tips: np.ndarray, depth: float,
@@ -58,8 +58,7 @@ def squeeze_offset(model: HandModel, q16: np.ndarray, tips: np.ndarray, depth: f
     u /= np.maximum(np.linalg.norm(u, axis=1, keepdims=True), 1e-12)
     _, jac = model.finger_jacobian(q16)  # (4, 3, J)
     jf = jac[list(PLANNER_FINGERS)]  # (F, 3, J)
-    a = jf @ jf.transpose(0, 2, 1) + _DAMPING**2 * np.eye(3)  # (F, 3, 3)
-    dq = (jf.transpose(0, 2, 1) @ np.linalg.solve(a, depth * u[..., None]))[..., 0]  # (F, J)
+    dq = depth * squeeze_direction(jf, u)  # (F, J)
     for k, f in enumerate(PLANNER_FINGERS):
         out[4 * f : 4 * f + 4] = dq[k]
     return out

@@ -23,6 +23,13 @@ held its targets for ``hold_s``), relative to the settled grasp:
   the fingertip centroid (the rollout stops there), or at the end fewer than
   ``min_contacts`` fingertips touch it.
 
+With ``settings.grip.enabled`` the squeeze is not fixed: every ``grip.period_s`` the
+regulator of :mod:`anfis_torch.grip` reads the fingertips (the encoders' forward
+kinematics; the object is not looked at) and sets each finger's depth so that its
+servo spring stays compressed by ``grip.hold_m`` where the object's surface moved
+away from the plan; the extra depth enters the targets through each finger's
+damped least-squares step (:func:`~anfis_torch.grip.squeeze_direction`).
+
 Shapes: T commanded steps, F fingers, J joints.
 """
 
@@ -36,6 +43,7 @@ import torch
 
 from ..data.objects import ObjectSpec
 from ..geometry import axis_rotation
+from ..grip import grip_depth, squeeze_direction
 from ..hand import FINGERS, AllegroHand
 from .grasp import SettledGrasp, StartGrasp, hand_q16, settle, squeeze_joints
 from .measure import SlipMeter, twist_swing_deg
@@ -182,15 +190,30 @@ class PhysicsRollout:
 
     # ------------------------------------------------------------------ internals
     def _targets(self, settled: SettledGrasp, q: np.ndarray, cmd: np.ndarray, axis: int,
-                 normals: np.ndarray | None = None) -> np.ndarray:
-        """Servo targets of every step: (T+1, 16); the squeeze along ``normals`` (T+1, F, 3) when given."""
+                 normals: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Servo targets of every step (T+1, 16), the squeeze along ``normals`` (T+1, F, 3) when given,
+        and the normals used (T+1, F, 3)."""
         n = q.shape[0]
         if normals is None:
             rot = axis_rotation(torch.full((n,), axis), torch.from_numpy(np.radians(cmd))).numpy()  # (T+1, 3, 3)
             normals = np.einsum("tij,fj->tfi", rot, settled.normals)  # (T+1, F, 3)
         squeezed = squeeze_joints(self.hand, q, normals, self.settings.grasp.squeeze_m)  # (T+1, F, J)
         # the ring (and any joint the planner does not move) keeps its settled target
-        return self.hand.merge(torch.from_numpy(squeezed), torch.from_numpy(settled.targets16)).numpy()  # (T+1, 16)
+        targets = self.hand.merge(torch.from_numpy(squeezed), torch.from_numpy(settled.targets16)).numpy()  # (T+1, 16)
+        return targets, normals
+
+    def _grip_plan(self, q: np.ndarray, normals: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """What the grip regulator needs of a plan: the planned fingertips (T+1, F, 3), the inward
+        directions (T+1, F, 3) and the servo-target offsets per metre of extra depth of each finger
+        (T+1, F, 16)."""
+        tips, jac = self.hand.fk_jacobian_f(torch.from_numpy(q))  # (T+1, F, 3), (T+1, F, 3, J)
+        inward = -normals / np.maximum(np.linalg.norm(normals, axis=-1, keepdims=True), 1e-12)
+        g = squeeze_direction(jac.double().numpy(), inward)  # (T+1, F, J)
+        t1, nf, nj = g.shape
+        per_finger = np.zeros((t1, nf, nf, nj))  # finger f's offsets alone
+        per_finger[:, range(nf), range(nf)] = g
+        g16 = self.hand.merge(torch.from_numpy(per_finger.reshape(t1 * nf, nf, nj)), torch.zeros(16, dtype=torch.float64))
+        return tips.double().numpy(), inward, g16.numpy().reshape(t1, nf, 16)
 
     def _execute(self, settled: SettledGrasp, q: np.ndarray, cmd: np.ndarray, axis: int, step_s: float | None,
                  normals: np.ndarray | None = None) -> RotationResult:
@@ -198,7 +221,25 @@ class PhysicsRollout:
         m, d = sc.model, sc.data
         gs = self.settings.grasp
         n_sub = max(1, int(round((self.settings.step_s if step_s is None else step_s) / m.opt.timestep)))
-        targets = self._targets(settled, q, cmd, axis, normals)
+        targets, normals = self._targets(settled, q, cmd, axis, normals)
+        grip = self.settings.grip
+        depth = np.full(len(FINGERS), gs.squeeze_m)  # (F,) each finger's squeeze
+        every = max(1, int(round(grip.period_s / m.opt.timestep)))  # physics steps per grip update
+        if grip.enabled:
+            g_tips, g_in, g16 = self._grip_plan(q, normals)
+
+        def control(k0: int, k1: int, f: float, i: int) -> np.ndarray:
+            """Servo targets at fraction ``f`` from step ``k0`` to ``k1`` (physics step ``i`` of it)."""
+            nonlocal depth
+            base = targets[k0] + f * (targets[k1] - targets[k0])
+            if not grip.enabled:
+                return base
+            if i % every == 0:
+                planned = g_tips[k0] + f * (g_tips[k1] - g_tips[k0])
+                inward = g_in[k0] + f * (g_in[k1] - g_in[k0])
+                depth = grip_depth(depth, sc.fingertips(), planned, inward, gs.squeeze_m, grip)
+            return base + (depth - gs.squeeze_m) @ (g16[k0] + f * (g16[k1] - g16[k0]))
+
         t_len = q.shape[0] - 1
         tips0 = settled.tips
         pivot = tips0.mean(0)
@@ -211,12 +252,11 @@ class PhysicsRollout:
         contacts = [settled.contacts]
         dropped = False
         steps = 0
-        frac = (np.arange(1, n_sub + 1) / n_sub)[:, None]  # (n_sub, 1)
+        frac = np.arange(1, n_sub + 1) / n_sub  # (n_sub,)
         for k in range(1, t_len + 1):
-            ramp = targets[k - 1] + frac * (targets[k] - targets[k - 1])  # (n_sub, 16)
             touching = [False] * len(FINGERS)
             for i in range(n_sub):
-                d.ctrl[:] = ramp[i]
+                d.ctrl[:] = control(k - 1, k, float(frac[i]), i)
                 mujoco.mj_step(m, d)
                 touching = meter.step()
             centre, quat = sc.object_pose()
@@ -231,9 +271,9 @@ class PhysicsRollout:
                 break
         if not dropped and steps > 0 and self.settings.hold_s > 0:
             # the fingers reach the last targets: the last step is measured after the hold
-            d.ctrl[:] = targets[steps]
             touching = [False] * len(FINGERS)
-            for _ in range(max(1, int(round(self.settings.hold_s / m.opt.timestep)))):
+            for i in range(max(1, int(round(self.settings.hold_s / m.opt.timestep)))):
+                d.ctrl[:] = control(steps, steps, 0.0, i)
                 mujoco.mj_step(m, d)
                 touching = meter.step()
             centres[-1], quats[-1] = sc.object_pose()

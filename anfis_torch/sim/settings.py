@@ -14,6 +14,8 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any, Mapping
 
+from ..grip import GripSettings
+
 __all__ = [
     "PALM_ORIENTATIONS",
     "ActuatorSettings",
@@ -189,6 +191,7 @@ class PhysicsSettings:
             (a position-servoed finger lags a moving target by ``kd / kp`` times its speed, about
             1 deg at 25 deg/s; the deploy loop, too, waits for the fingers to reach a target).
         contact, joints, actuators, grasp: the parts above.
+        grip: the grip regulator (:mod:`anfis_torch.grip`; off by default: the fixed squeeze).
     """
 
     gravity: str | tuple[float, float, float] = "palm_up"
@@ -201,6 +204,7 @@ class PhysicsSettings:
     joints: JointSettings = field(default_factory=JointSettings)
     actuators: ActuatorSettings = field(default_factory=ActuatorSettings)
     grasp: GraspSettings = field(default_factory=GraspSettings)
+    grip: GripSettings = field(default_factory=GripSettings)
 
     def __post_init__(self) -> None:
         gravity_vector(self.gravity)  # checks the name
@@ -235,7 +239,8 @@ class PhysicsSettings:
         Keys in ``ignore`` (e.g. the evaluation's own) are skipped; any other unknown key is refused.
         """
         cfg = dict(cfg or {})
-        parts = {"contact": ContactSettings, "joints": JointSettings, "actuators": ActuatorSettings, "grasp": GraspSettings}
+        parts = {"contact": ContactSettings, "joints": JointSettings, "actuators": ActuatorSettings, "grasp": GraspSettings,
+                 "grip": GripSettings}
         own = {f.name for f in fields(cls)}
         unknown = sorted(set(cfg) - own - set(ignore))
         if unknown:

@@ -42,3 +42,10 @@ grasp:
   settle_s: 0.2               # ... then hold under gravity; the pose after it is the rotation reference
   drop_distance_m: 0.02       # dropped: centre moved this far relative to the fingertip centroid ...
   min_contacts: 2             # ... or fewer fingertips touching at the end
+
+grip:                         # grip from proprioception (anfis_torch/grip.py): the squeeze follows the fingertips
+  enabled: false              # false: the fixed squeeze above; true: keep each servo spring compressed by hold_m
+  hold_m: 0.002               # m, where the object's surface moved away from the plan (encoders only, no object)
+  max_m: 0.006                # m, deepest target (the nominal squeeze is the shallowest)
+  gain: 0.3                   # share of the way to the wanted depth per update
+  period_s: 0.005             # s between updates

@@ -95,7 +95,7 @@ def test_slip_meter_equals_the_relative_velocity_at_the_contacts(dataset, hand, 
     i = int(np.nonzero(g.sequence == seq)[0][0])
     ref = AnalyticalPlanner(hand).rollout(torch.as_tensor(g.p0[i : i + 1]), torch.as_tensor(g.q0[i : i + 1]), axis, 1,
                                           max_steps=8, objects=g.objects(slice(i, i + 1)))  # fmt: skip
-    targets = sim._targets(settled, ref.q[0].numpy(), 0.5 * np.arange(ref.q.shape[1]), axis)  # (T+1, 16)
+    targets, _ = sim._targets(settled, ref.q[0].numpy(), 0.5 * np.arange(ref.q.shape[1]), axis)  # (T+1, 16)
     scene = sim.scene
     meter = SlipMeter(scene)
     worst, total = 0.0, 0.0
