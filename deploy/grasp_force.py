@@ -14,6 +14,12 @@ On flat faces a squeeze toward the centroid also pushes along the face and
 uses up friction; along the learned normals it pushes where the physics check in
 ``anfis_torch.sim`` pushes.
 
+With ``control.grip.enabled`` (the default) the depth is not fixed: :class:`GripControl` runs the
+regulator of :mod:`anfis_torch.grip` on the measured joints (the fingertips of the
+encoders against the fingertips of the command) and deepens a finger's squeeze where
+the object's surface moved away from the plan since the first planner step, as the physics check's
+``physics.grip`` does.
+
 Shapes: q16 (16,) URDF order; tips (F, 3) planner fingers f1, f2, f3.
 """
 
@@ -21,30 +27,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from anfis_torch.grip import squeeze_direction
+from anfis_torch.grip import GripRegulator, GripSettings, squeeze_direction
 
 from .kinematics import PLANNER_FINGERS, HandModel
 
-__all__ = ["squeeze_offset"]
+__all__ = ["GripControl", "squeeze_offset"]
 
 
-def squeeze_offset(model: HandModel, q16: np.ndarray, tips: np.ndarray, depth: float,
-                   normals: np.ndarray | None = None) -> np.ndarray:
-    """Joint offsets (16,) that move each planner fingertip ``depth`` into the object: against
-    the object's outward contact ``normals`` when given, else toward the centroid of ``tips``.
-
-    One damped least-squares step of each finger's position Jacobian at ``q16``: for a 2 mm
-    squeeze it sets the grasp force, it does not place the tip (the error of the linear step is a
-    fraction of a millimetre).  The ring finger's offsets are zero.
-
-    Args:
-        model: hand model; q16: (16,) joints the offset applies to; tips: (F, 3) the planner's
-            fingertips (their centroid is the squeeze's aim); depth: metres (0: no offset);
-            normals: (F, 3) outward unit normals of the object at the contacts (the planner's).
-    """
-    out = np.zeros(16)
-    if depth <= 0.0:
-        return out
+def _inward(tips: np.ndarray, normals: np.ndarray | None) -> np.ndarray:
+    """(F, 3) unit directions of the squeeze: against ``normals``, else toward the centroid of ``tips``."""
     tips = np.asarray(tips, dtype=float)
     if tips.shape != (len(PLANNER_FINGERS), 3):
         raise ValueError(f"expected planner fingertips of shape ({len(PLANNER_FINGERS)}, 3), got {tips.shape}")
@@ -55,10 +46,84 @@ def squeeze_offset(model: HandModel, q16: np.ndarray, tips: np.ndarray, depth: f
         u = -normals  # (F, 3) into the object
     else:
         u = tips.mean(0) - tips  # (F, 3) toward the centroid
-    u /= np.maximum(np.linalg.norm(u, axis=1, keepdims=True), 1e-12)
+    return u / np.maximum(np.linalg.norm(u, axis=1, keepdims=True), 1e-12)
+
+
+def squeeze_offset(model: HandModel, q16: np.ndarray, tips: np.ndarray, depth: float | np.ndarray,
+                   normals: np.ndarray | None = None) -> np.ndarray:
+    """Joint offsets (16,) that move each planner fingertip ``depth`` into the object: against
+    the object's outward contact ``normals`` when given, else toward the centroid of ``tips``.
+
+    One damped least-squares step of each finger's position Jacobian at ``q16``
+    (:func:`anfis_torch.grip.squeeze_direction`): for a squeeze of a few millimetres it sets the
+    grasp force, it does not place the tip.  The ring finger's offsets are zero.
+
+    Args:
+        model: hand model; q16: (16,) joints the offset applies to; tips: (F, 3) the planner's
+            fingertips (their centroid is the squeeze's aim); depth: metres, one for all fingers
+            or (F,) each (0: no offset); normals: (F, 3) outward unit normals of the object at the
+            contacts (the planner's).
+    """
+    out = np.zeros(16)
+    depth = np.broadcast_to(np.asarray(depth, dtype=float), (len(PLANNER_FINGERS),))
+    if not np.any(depth > 0.0):
+        return out
+    u = _inward(tips, normals)
     _, jac = model.finger_jacobian(q16)  # (4, 3, J)
     jf = jac[list(PLANNER_FINGERS)]  # (F, 3, J)
-    dq = depth * squeeze_direction(jf, u)  # (F, J)
+    dq = depth[:, None] * squeeze_direction(jf, u)  # (F, J)
     for k, f in enumerate(PLANNER_FINGERS):
         out[4 * f : 4 * f + 4] = dq[k]
     return out
+
+
+class GripControl:
+    """The deploy loop's squeeze offsets: a fixed depth, or the grip regulator's per finger.
+
+    :meth:`step` at each planner step (new targets, fingertips, normals) and :meth:`cycle` every
+    control cycle return the PD offsets (16,); with the regulator off, :meth:`cycle` never changes
+    them.
+
+    Args:
+        model: hand model; squeeze_m: the nominal depth (m, 0: no squeeze and no regulator);
+        grip: the regulator's settings; period_s: the loop's cycle (s).
+    """
+
+    def __init__(self, model: HandModel, squeeze_m: float, grip: GripSettings, period_s: float) -> None:
+        self.model = model
+        self.squeeze_m = float(squeeze_m)
+        self.grip = grip
+        self.active = grip.enabled and self.squeeze_m > 0.0
+        self.every = max(1, int(round(grip.period_s / period_s)))
+        self.regulator = GripRegulator(len(PLANNER_FINGERS), self.squeeze_m, grip)
+        self._n = 0
+        self._steps = 0
+        self._at: tuple[np.ndarray, np.ndarray, np.ndarray | None] | None = None
+        self.offsets = np.zeros(16)
+
+    @property
+    def depth(self) -> np.ndarray:
+        """(F,) each finger's squeeze depth (m)."""
+        return self.regulator.depth
+
+    def step(self, goal16: np.ndarray, tips: np.ndarray, normals: np.ndarray | None) -> np.ndarray:
+        """The offsets at new planner targets ``goal16`` (16,) with the planner's ``tips`` (F, 3) and
+        outward ``normals`` (F, 3) or None (toward the centroid)."""
+        self._at = (np.asarray(goal16, dtype=float).copy(), np.asarray(tips, dtype=float), normals)
+        self._steps += 1
+        self.offsets = squeeze_offset(self.model, goal16, tips, self.depth, normals)
+        return self.offsets
+
+    def cycle(self, q16: np.ndarray, cmd16: np.ndarray) -> np.ndarray:
+        """One control cycle: measured joints ``q16`` and the command ``cmd16`` (16,, without the
+        squeeze) -> the offsets (16,), updated every ``grip.period_s`` once the plan moves (the grasp
+        settled at the first targets, :meth:`step`'s first call, is the regulator's reference)."""
+        self._n += 1
+        if not self.active or self._steps < 2 or self._n % self.every:
+            return self.offsets
+        goal, tips, normals = self._at
+        measured = self.model.fingertips(q16)  # (F, 3) from the encoders
+        planned = self.model.fingertips(cmd16)  # (F, 3) where the command puts them
+        self.regulator.update(measured, planned, _inward(tips, normals))
+        self.offsets = squeeze_offset(self.model, goal, tips, self.depth, normals)
+        return self.offsets

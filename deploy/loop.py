@@ -59,9 +59,10 @@ import numpy as np
 import torch
 
 from anfis_torch.geometry import rotation_about_axis
+from anfis_torch.grip import GripSettings
 
 from . import protocol
-from .grasp_force import squeeze_offset
+from .grasp_force import GripControl
 from .kinematics import PLANNER_FINGERS, RING_FINGER, HandModel
 from .planner_file import LoadedPlanner, Step
 from .realtime import set_realtime
@@ -138,6 +139,7 @@ class LoopConfig:
     lookahead: bool = True
     planner_checks: bool = True  # stop (grasp_limit) where the planner's own checks refuse a step
     squeeze_along: str = "normals"  # "normals": against the planner's contact normals; "centroid"
+    grip: GripSettings = field(default_factory=GripSettings)  # the squeeze follows the fingertips (anfis_torch/grip.py)
     ring_pose_deg: Sequence[float] | None = None
     startup_timeout_s: float = 1.0
     # safety
@@ -594,7 +596,8 @@ class DeployLoop:
         tips0 = model.fingertips(q0)  # (F, 3)
         self.guard.check_input(tips0)
         normals0 = self.planner.normals(tips0) if cfg.squeeze_m > 0 else None
-        squeeze = squeeze_offset(model, goal, tips0, cfg.squeeze_m, self._squeeze_normals(normals0))  # (16,) PD only
+        grip = GripControl(model, cfg.squeeze_m, cfg.grip, self.period_s)
+        squeeze = grip.step(goal, tips0, self._squeeze_normals(normals0))  # (16,) PD only
         # the start pose is within the limits and the planner's range: servo on, and act on the
         # next set (the first one is old by now)
         self.transport.send(protocol.encode_system_on(self.transport.device_id))
@@ -672,7 +675,7 @@ class DeployLoop:
                     new_goal[act_idx] = joints_next.reshape(12)  # (F, J) -> (12,) in planner order
                     self.shaper.check_target(new_goal, act)
                     goal = self.shaper.clamp(new_goal)
-                    squeeze = squeeze_offset(model, goal, tips_next, cfg.squeeze_m, self._squeeze_normals(planned.normals))
+                    squeeze = grip.step(goal, tips_next, self._squeeze_normals(planned.normals))
                     predicted = tips_next
                     commanded_deg += cfg.sense_at(steps) * cfg.step_deg
                     res.step_cycles_total += since_step
@@ -707,6 +710,7 @@ class DeployLoop:
                 kc = int(e_cmd.argmax())
                 self.tracking.cycle(float(e_cmd[kc]), act[kc])
                 self.frozen.cycle(q, cmd + squeeze)  # the PD target: a squeezing finger pushes toward it
+                squeeze = grip.cycle(q, cmd)  # the next cycle's squeeze (fixed unless control.grip.enabled)
                 if cfg.gravity_compensation:
                     g_next = model.gravity_torques(q, self.gravity)
                 dev = self.transport.device_id

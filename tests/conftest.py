@@ -15,3 +15,17 @@ def _seed_and_threads():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(threads)
+
+
+@pytest.fixture(scope="session")
+def default_dataset():
+    """The default data set (seed 0), generated once per session in memory (about 25 s), read only:
+    the data tests check it, the physics tests take their grasps from it."""
+    from anfis_torch.data.generator import generate_dataset
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        return generate_dataset(seed=0)
+    finally:
+        torch.set_num_threads(threads)

@@ -36,8 +36,8 @@ def small(hand: AllegroHand) -> Dataset:
 
 
 @pytest.fixture(scope="module")
-def full(hand: AllegroHand) -> Dataset:
-    return generate_dataset(seed=0, hand=hand)
+def full(default_dataset) -> Dataset:
+    return default_dataset
 
 
 def test_full_dataset_counts_and_stop_reasons(full: Dataset):

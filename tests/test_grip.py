@@ -5,27 +5,35 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from anfis_torch.grip import GripSettings, grip_depth, squeeze_direction
+from anfis_torch.grip import GripRegulator, GripSettings, squeeze_direction
 from anfis_torch.sim import PhysicsSettings
 
 
-def test_depth_follows_the_surface_between_the_squeeze_and_the_bound():
-    s = GripSettings(enabled=True, hold_m=0.002, max_m=0.006, gain=0.5)
+def test_depth_follows_the_surface_from_where_the_grasp_settled_between_the_squeeze_and_the_bound():
+    s = GripSettings(enabled=True, max_m=0.006, gain=0.5)
+    reg = GripRegulator(3, 0.002, s)
     inward = np.eye(3)
     planned = np.zeros((3, 3))
-    # finger 0 went 1 mm past its plan (the surface moved away): wants 3 mm; finger 1 is 1 mm short
-    # of it (the plan presses in): wants 1 mm, held at the 2 mm squeeze; finger 2 lost the object
-    # (went 9 mm past): wants 11 mm, bounded at 6 mm
-    measured = np.array([[0.001, 0.0, 0.0], [0.0, -0.001, 0.0], [0.0, 0.0, 0.009]])
-    depth = grip_depth(np.full(3, 0.002), measured, planned, inward, 0.002, s)
-    np.testing.assert_allclose(depth, [0.0025, 0.002, 0.004], atol=1e-15)
+    # the settled grasp: two fingers 1 mm short of their plan, the third 0.8 mm past it (a force
+    # balance, not a drift): nothing changes
+    settled = np.array([[-0.001, 0.0, 0.0], [0.0, -0.001, 0.0], [0.0, 0.0, 0.0008]])
+    np.testing.assert_array_equal(reg.update(settled, planned, inward), 0.002)
+    np.testing.assert_array_equal(reg.reference, [-0.001, -0.001, 0.0008])
+    # then finger 0 goes 2 mm further (the surface moved away): wants 4 mm; finger 1 is pushed
+    # 1 mm back (the plan presses in): held at the 2 mm squeeze; finger 2 lost the object (9 mm
+    # further): wants 11 mm, bounded at 6 mm
+    moved = settled + np.array([[0.002, 0, 0], [0, -0.001, 0], [0, 0, 0.009]])
+    np.testing.assert_allclose(reg.update(moved, planned, inward), [0.003, 0.002, 0.004], atol=1e-15)
     for _ in range(40):
-        depth = grip_depth(depth, measured, planned, inward, 0.002, s)
-    np.testing.assert_allclose(depth, [0.003, 0.002, 0.006], atol=1e-9)
+        reg.update(moved, planned, inward)
+    np.testing.assert_allclose(reg.depth, [0.004, 0.002, 0.006], atol=1e-9)
     # motion across the normal is not squeeze
-    across = grip_depth(np.full(3, 0.002), np.array([[0, 0.004, 0], [0.004, 0, 0], [0, 0.004, 0]]), planned,
-                        inward, 0.002, s)
-    np.testing.assert_allclose(across, 0.002, atol=1e-15)
+    across = GripRegulator(3, 0.002, s)
+    across.update(np.zeros((3, 3)), planned, inward)
+    np.testing.assert_allclose(across.update(np.array([[0, 0.004, 0], [0.004, 0, 0], [0, 0.004, 0]]), planned, inward),
+                               0.002, atol=1e-15)
+    with pytest.raises(ValueError, match="expected measured"):
+        reg.update(np.zeros((2, 3)), planned, inward)
 
 
 def test_squeeze_direction_is_the_damped_least_squares_step():
@@ -49,9 +57,8 @@ def test_grip_settings_check_and_come_from_the_physics_config():
         GripSettings(gain=0.0)
     with pytest.raises(ValueError, match="max_m"):
         GripSettings(max_m=0.05)
-    s = PhysicsSettings.from_mapping({"grip": {"enabled": True, "max_m": 0.005}})
-    assert s.grip == GripSettings(enabled=True, max_m=0.005)
+    s = PhysicsSettings.from_mapping({"grip": {"enabled": False, "max_m": 0.005}})
+    assert s.grip == GripSettings(enabled=False, max_m=0.005)
+    assert PhysicsSettings().grip.enabled  # the default
     with pytest.raises(ValueError, match="unknown"):
         PhysicsSettings.from_mapping({"grip": {"depth": 1}})
-    with pytest.raises(ValueError, match="expected depth"):
-        grip_depth(np.zeros(2), np.zeros((3, 3)), np.zeros((3, 3)), np.eye(3), 0.002, GripSettings())

@@ -23,11 +23,10 @@ held its targets for ``hold_s``), relative to the settled grasp:
   the fingertip centroid (the rollout stops there), or at the end fewer than
   ``min_contacts`` fingertips touch it.
 
-With ``settings.grip.enabled`` the squeeze is not fixed: every ``grip.period_s`` the
+With ``settings.grip.enabled`` (the default) the squeeze is not fixed: every ``grip.period_s`` the
 regulator of :mod:`anfis_torch.grip` reads the fingertips (the encoders' forward
-kinematics; the object is not looked at) and sets each finger's depth so that its
-servo spring stays compressed by ``grip.hold_m`` where the object's surface moved
-away from the plan; the extra depth enters the targets through each finger's
+kinematics; the object is not looked at) and deepens a finger's target where the
+object's surface moved away from the plan since the grasp settled; the extra depth enters the targets through each finger's
 damped least-squares step (:func:`~anfis_torch.grip.squeeze_direction`).
 
 Shapes: T commanded steps, F fingers, J joints.
@@ -43,9 +42,9 @@ import torch
 
 from ..data.objects import ObjectSpec
 from ..geometry import axis_rotation
-from ..grip import grip_depth, squeeze_direction
+from ..grip import GripRegulator, squeeze_direction
 from ..hand import FINGERS, AllegroHand
-from .grasp import SettledGrasp, StartGrasp, hand_q16, settle, squeeze_joints
+from .grasp import SettledGrasp, StartGrasp, settle, squeeze_joints
 from .measure import SlipMeter, twist_swing_deg
 from .scene import HandObjectScene
 from .settings import ContactSettings, PhysicsSettings
@@ -223,22 +222,21 @@ class PhysicsRollout:
         n_sub = max(1, int(round((self.settings.step_s if step_s is None else step_s) / m.opt.timestep)))
         targets, normals = self._targets(settled, q, cmd, axis, normals)
         grip = self.settings.grip
-        depth = np.full(len(FINGERS), gs.squeeze_m)  # (F,) each finger's squeeze
+        regulator = GripRegulator(len(FINGERS), gs.squeeze_m, grip)  # its depth: each finger's squeeze (F,)
         every = max(1, int(round(grip.period_s / m.opt.timestep)))  # physics steps per grip update
         if grip.enabled:
             g_tips, g_in, g16 = self._grip_plan(q, normals)
 
         def control(k0: int, k1: int, f: float, i: int) -> np.ndarray:
             """Servo targets at fraction ``f`` from step ``k0`` to ``k1`` (physics step ``i`` of it)."""
-            nonlocal depth
             base = targets[k0] + f * (targets[k1] - targets[k0])
             if not grip.enabled:
                 return base
             if i % every == 0:
                 planned = g_tips[k0] + f * (g_tips[k1] - g_tips[k0])
                 inward = g_in[k0] + f * (g_in[k1] - g_in[k0])
-                depth = grip_depth(depth, sc.fingertips(), planned, inward, gs.squeeze_m, grip)
-            return base + (depth - gs.squeeze_m) @ (g16[k0] + f * (g16[k1] - g16[k0]))
+                regulator.update(sc.fingertips(), planned, inward)
+            return base + (regulator.depth - gs.squeeze_m) @ (g16[k0] + f * (g16[k1] - g16[k0]))
 
         t_len = q.shape[0] - 1
         tips0 = settled.tips

@@ -191,7 +191,7 @@ class PhysicsSettings:
             (a position-servoed finger lags a moving target by ``kd / kp`` times its speed, about
             1 deg at 25 deg/s; the deploy loop, too, waits for the fingers to reach a target).
         contact, joints, actuators, grasp: the parts above.
-        grip: the grip regulator (:mod:`anfis_torch.grip`; off by default: the fixed squeeze).
+        grip: the grip regulator (:mod:`anfis_torch.grip`; ``enabled=False``: the fixed squeeze).
     """
 
     gravity: str | tuple[float, float, float] = "palm_up"

@@ -44,6 +44,11 @@ control:
   settle_cycles: null         # hold the start pose this many cycles first; null: 10, on bus=mujoco 100 (the object settles under its weight)
   squeeze_mm: null            # grasp force: PD targets this far into the object; null: 0, on bus=mujoco 2
   squeeze_along: normals      # normals: against the planner's learned contact normals; centroid: toward the fingertips' centroid
+  grip:                       # the squeeze follows the fingertips (anfis_torch/grip.py; the keys of physics.grip)
+    enabled: true             # a finger the object moved away from (since the grasp settled, by the encoders) gets a deeper target; false: fixed
+    max_m: 0.006              # deepest target, m (the squeeze above is the shallowest)
+    gain: 0.3
+    period_s: 0.005           # s between updates (every 2nd cycle at 3 ms)
   planner_checks: true        # stop (grasp_limit, exit status 0) where the planner's own checks refuse the next step
   planner_feedback: predicted # predicted: P_k+1 fed back; measured: FK of the joints each step
   lookahead: true             # compute the next step after the torque frames went out

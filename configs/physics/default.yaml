@@ -44,8 +44,7 @@ grasp:
   min_contacts: 2             # ... or fewer fingertips touching at the end
 
 grip:                         # grip from proprioception (anfis_torch/grip.py): the squeeze follows the fingertips
-  enabled: false              # false: the fixed squeeze above; true: keep each servo spring compressed by hold_m
-  hold_m: 0.002               # m, where the object's surface moved away from the plan (encoders only, no object)
+  enabled: true               # true: a finger the object moved away from (since the grasp settled, by the encoders) gets a deeper target; false: the fixed squeeze above
   max_m: 0.006                # m, deepest target (the nominal squeeze is the shallowest)
   gain: 0.3                   # share of the way to the wanted depth per update
   period_s: 0.005             # s between updates

@@ -154,3 +154,53 @@ def test_bus_mujoco_run_completes_and_ends_with_zero_torque_then_servo_off(model
     sent = [m for m in can.ASCReader(str(tmp_path / "run" / "can.asc")) if not m.is_rx]
     last = [protocol.decode(m) for m in sent[-5:]]
     assert last == [protocol.TorqueCommand(f, (0, 0, 0, 0)) for f in range(4)] + [protocol.SystemOff()]
+
+
+def test_a_grasp_opened_3_mm_drops_the_sphere_unless_the_loop_grip_follows(model):
+    """The targets open the grasp by 3 mm (every fingertip out from the centroid, over 0.9 s, then
+    held 0.6 s) with the loop's 2 mm squeeze: fixed, the springs relax and the sphere falls out of
+    the hand; with :class:`GripControl` (encoders only) each finger's squeeze deepens to about
+    5 mm (4.6-5.4) and the sphere stays within 2 mm of where it was held (measured: fell / 0.7 mm)."""
+    from anfis_torch.grip import GripSettings
+    from anfis_torch.hand import AllegroHand
+    from anfis_torch.sim import hand_q16
+    from deploy.grasp_force import GripControl
+
+    grasp, _ = start_grasp("sphere", axis=0, index=0)
+    q16 = hand_q16(AllegroHand(), grasp.q)
+    tips = model.fingertips(q16)
+    out = (tips - tips.mean(0)) / np.linalg.norm(tips - tips.mean(0), axis=1, keepdims=True)
+    g = np.array((0.0, 0.0, -9.81))
+    lim = np.asarray(protocol.PWM_LIMIT_PER_JOINT) / protocol.TORQUE_COUNTS_V4
+    moved, depth = {}, {}
+    for on in (False, True):
+        p = MujocoParams(initial_pose_deg=tuple(np.degrees(q16)), object="sphere", object_centre=grasp.centre.tolist(),
+                         object_rot=grasp.rot.tolist(), record=False)  # fmt: skip
+        hand = MujocoHand(can.Bus(interface="virtual", channel=private_channel("mj")), model, p)
+        try:
+            hand._advance(0.0)
+            hand.servo_on, hand.servo_on_since = True, 0.0
+            grip = GripControl(model, 0.002, GripSettings(enabled=on), 0.003)
+            centre0, _ = hand.scene.object_pose()
+            q_prev, t = hand.scene.hand_q(), float(hand._t_phys)
+            n = 500
+            for i in range(n):
+                if i % 10 == 0:  # a planner step: new targets, 3 mm open at 60 % of the run
+                    goal_tips = tips + out * 3e-3 * min(1.0, i / (0.6 * n))
+                    goal, _ = model.solve_fingertips(q16, goal_tips)
+                    squeeze = grip.step(goal, goal_tips, None)
+                q = hand.scene.hand_q()
+                tau = (KP * (goal + squeeze - q) - KD * (q - q_prev) / 0.003) / protocol.TORQUE_COUNTS_V4
+                q_prev = q
+                hand.duty = np.clip(tau + model.gravity_torques(q, g), -lim, lim) * protocol.TORQUE_COUNTS_V4
+                t += 0.003
+                hand._advance(t)
+                squeeze = grip.cycle(q, goal)
+            moved[on] = float(np.linalg.norm(hand.scene.object_pose()[0] - centre0))
+            depth[on] = grip.depth.copy()
+        finally:
+            hand.transport.close()
+    assert moved[False] > 0.02  # fell out of the hand
+    assert moved[True] < 0.002
+    np.testing.assert_array_equal(depth[False], 0.002)
+    assert (depth[True] > 0.004).all() and (depth[True] <= 0.006).all()

@@ -55,6 +55,10 @@ def test_command_line_choices():
     assert (lc.axis, lc.sense, lc.angle_deg, lc.cycles, lc.total_steps) == (2, -1, 12.0, 2, 96)
     assert params_from_config(c).fault == "silent" and params_from_config(c).fault_after_s == 0.5
     assert loop_config(_compose(["control.rt_priority=null"])).rt_priority is None
+    assert loop_config(_compose(["control.grip.enabled=false"])).grip.enabled is False
+    assert loop_config(_compose(["control.grip.max_m=0.004"])).grip.max_m == 0.004
+    with pytest.raises(ValueError, match="control.grip keys"):
+        loop_config(_compose(["+control.grip.depth=1"]))
     with pytest.raises(ValueError, match="max_gap_ms < silent_ms"):
         loop_config(_compose(["safety.silent_ms=20"]))
     with pytest.raises(ValueError, match=r"expected an axis X, Y, Z \(or 0, 1, 2\), got 'w'"):

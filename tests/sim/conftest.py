@@ -1,4 +1,5 @@
-"""Fixtures of the physics tests: the default data set (seed 0, generated once, in memory) and the hand."""
+"""Fixtures of the physics tests: the default data set (seed 0, generated once per session, in memory;
+``tests/conftest.py``) and the hand."""
 
 from __future__ import annotations
 
@@ -7,15 +8,8 @@ import torch
 
 
 @pytest.fixture(scope="session")
-def dataset():
-    from anfis_torch.data.generator import generate_dataset
-
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        return generate_dataset(seed=0)
-    finally:
-        torch.set_num_threads(threads)
+def dataset(default_dataset):
+    return default_dataset
 
 
 @pytest.fixture(scope="session")

@@ -16,7 +16,7 @@ def test_a_plan_that_opens_the_grasp_drops_the_sphere_unless_the_grip_follows(da
     step out along its contact normal (3 mm at the end, as a learned planner drifts on an unseen
     object). With the fixed 2 mm squeeze the springs relax and the sphere falls from every grasp
     (measured: 5 of 5, after 4.5-9.5 deg); the regulator reads only the fingertips of the joints and
-    keeps every grasp, turning the sphere 0.84-1.03 times the commanded angle."""
+    keeps every grasp, turning the sphere 0.83-1.02 times the commanded angle."""
     oid, axis, steps, drift = 0, 0, 20, 1.5e-4
     g = dataset.initial_grasps(oid)
     m = np.nonzero(g.axis == axis)[0]

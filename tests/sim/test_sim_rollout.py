@@ -10,7 +10,8 @@ import torch
 
 from anfis_torch.data.objects import DEFAULT_OBJECTS
 from anfis_torch.planning import AnalyticalPlanner
-from anfis_torch.sim import ContactSettings, PhysicsRollout, PlannedRotation, StartGrasp, run_plans, summarize
+from anfis_torch.grip import GripSettings
+from anfis_torch.sim import ContactSettings, PhysicsRollout, PhysicsSettings, PlannedRotation, StartGrasp, run_plans, summarize
 
 
 def _plans(dataset, hand, oid: int, axis: int, sense: int, steps: int) -> list[PlannedRotation]:
@@ -38,8 +39,13 @@ def test_analytical_planner_turns_each_object_in_the_commanded_sense(dataset, ha
     against the turn, the median over the grasps at least 0.7 (measured: X/Y 0.73-1.08, Z
     medians 0.73-0.93). Every grasp that keeps the object turns it the commanded way; at most
     one grasp per axis and sense drops it (the cylinder from one grasp about Z+).
+
+    With the fixed squeeze: this is the planner's contact model. The grip regulator (the
+    default, tested in ``test_sim_grip.py``) deepens the thumb where it lags at the edge of its
+    workspace, and the sphere's two grasps the planner stops at 12.5-13 deg about X+ turn 1.3-1.8
+    times over their first 10 deg.
     """
-    sim = PhysicsRollout(DEFAULT_OBJECTS[oid], hand=hand)
+    sim = PhysicsRollout(DEFAULT_OBJECTS[oid], PhysicsSettings(grip=GripSettings(enabled=False)), hand=hand)
     bad = []
     for axis in range(3):
         for sense in (1, -1):
