@@ -43,13 +43,15 @@ def _hand(model: HandModel, box_grasp, **kw) -> MujocoHand:
     return MujocoHand(can.Bus(interface="virtual", channel=private_channel("mj")), model, p)
 
 
-def _drive(hand: MujocoHand, model: HandModel, q_goal: np.ndarray, squeeze: np.ndarray, seconds: float) -> None:
-    """The deploy loop's control law (joint PD + gravity compensation at 3 ms), synchronously."""
+def _drive(hand: MujocoHand, model: HandModel, seconds: float, control) -> None:
+    """The deploy loop's control law (joint PD + gravity compensation at 3 ms), synchronously;
+    ``control(i, q) -> (goal (16,), squeeze (16,))`` the targets of cycle ``i`` at joints ``q``."""
     g = np.asarray(hand.params.gravity, float)
     lim = np.asarray(protocol.PWM_LIMIT_PER_JOINT) / protocol.TORQUE_COUNTS_V4
     q_prev, t = hand.scene.hand_q(), float(hand._t_phys)
-    for _ in range(int(round(seconds / 0.003))):
+    for i in range(int(round(seconds / 0.003))):
         q = hand.scene.hand_q()
+        q_goal, squeeze = control(i, q)
         tau = (KP * (q_goal + squeeze - q) - KD * (q - q_prev) / 0.003) / protocol.TORQUE_COUNTS_V4
         q_prev = q
         hand.duty = np.clip(tau + model.gravity_torques(q, g), -lim, lim) * protocol.TORQUE_COUNTS_V4
@@ -69,7 +71,7 @@ def test_world_waits_for_servo_on_then_the_deploy_squeeze_holds_the_object(model
         assert np.array_equal(centre0, grasp.centre) and np.allclose(hand.scene.hand_q(), q16, rtol=0, atol=1e-12)  # via degrees
         hand.servo_on, hand.servo_on_since = True, 0.5
         squeeze = squeeze_offset(model, q16, model.fingertips(q16), 0.002)
-        _drive(hand, model, q16, squeeze, 1.0)
+        _drive(hand, model, 1.0, lambda i, q: (q16, squeeze))
         centre, _ = hand.scene.object_pose()
         import mujoco
 
@@ -170,8 +172,6 @@ def test_a_grasp_opened_3_mm_drops_the_sphere_unless_the_loop_grip_follows(model
     q16 = hand_q16(AllegroHand(), grasp.q)
     tips = model.fingertips(q16)
     out = (tips - tips.mean(0)) / np.linalg.norm(tips - tips.mean(0), axis=1, keepdims=True)
-    g = np.array((0.0, 0.0, -9.81))
-    lim = np.asarray(protocol.PWM_LIMIT_PER_JOINT) / protocol.TORQUE_COUNTS_V4
     moved, depth = {}, {}
     for on in (False, True):
         p = MujocoParams(initial_pose_deg=tuple(np.degrees(q16)), object="sphere", object_centre=grasp.centre.tolist(),
@@ -182,20 +182,16 @@ def test_a_grasp_opened_3_mm_drops_the_sphere_unless_the_loop_grip_follows(model
             hand.servo_on, hand.servo_on_since = True, 0.0
             grip = GripControl(model, 0.002, GripSettings(enabled=on), 0.003)
             centre0, _ = hand.scene.object_pose()
-            q_prev, t = hand.scene.hand_q(), float(hand._t_phys)
-            n = 500
-            for i in range(n):
+            at = {}
+
+            def control(i: int, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
                 if i % 10 == 0:  # a planner step: new targets, 3 mm open at 60 % of the run
-                    goal_tips = tips + out * 3e-3 * min(1.0, i / (0.6 * n))
-                    goal, _ = model.solve_fingertips(q16, goal_tips)
-                    squeeze = grip.step(goal, goal_tips, None)
-                q = hand.scene.hand_q()
-                tau = (KP * (goal + squeeze - q) - KD * (q - q_prev) / 0.003) / protocol.TORQUE_COUNTS_V4
-                q_prev = q
-                hand.duty = np.clip(tau + model.gravity_torques(q, g), -lim, lim) * protocol.TORQUE_COUNTS_V4
-                t += 0.003
-                hand._advance(t)
-                squeeze = grip.cycle(q, goal)
+                    goal_tips = tips + out * 3e-3 * min(1.0, i / 300)
+                    at["goal"], _ = model.solve_fingertips(q16, goal_tips)
+                    grip.step(at["goal"], goal_tips, None)
+                return at["goal"], grip.cycle(q, at["goal"])
+
+            _drive(hand, model, 1.5, control)
             moved[on] = float(np.linalg.norm(hand.scene.object_pose()[0] - centre0))
             depth[on] = grip.depth.copy()
         finally:
