@@ -65,8 +65,15 @@ def test_a_changed_file_fails_its_checksum(small, tmp_path):
 
 
 @pytest.mark.parametrize("damage", ["1e6 rows", "1e6 rows, new checksum", "truncated", "no checksum"])
-def test_a_corrupt_cache_file_is_made_again_with_a_warning(small, tmp_path, caplog, damage):
+def test_a_corrupt_cache_file_is_made_again_with_a_warning(small, tmp_path, caplog, monkeypatch, damage):
+    """Each damage is named and the file made again, valid; the first case generates for real (the
+    same data set again, 9 s), the others hand the generator's result over (the cache's path only)."""
     ds, path = small
+    calls = []
+    if damage != "1e6 rows":
+        import anfis_torch.training.datamodule as dm
+
+        monkeypatch.setattr(dm, "generate_dataset", lambda *a, **k: calls.append(1) or ds)
     cache = tmp_path / "cache"
     cache.mkdir()
     target = cache / path.name
@@ -93,6 +100,7 @@ def test_a_corrupt_cache_file_is_made_again_with_a_warning(small, tmp_path, capl
     assert any("the cached data set is unusable, making it again" in r.getMessage() and why in r.getMessage()
                for r in caplog.records), [r.getMessage() for r in caplog.records]
     assert Dataset.load(target, require_checksum=True).checksum() == ds.checksum() == again.checksum()
+    assert len(calls) == (0 if damage == "1e6 rows" else 1)
 
 
 def test_a_text_file_is_named_for_what_it_is(tmp_path):
