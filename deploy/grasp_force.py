@@ -31,7 +31,7 @@ from anfis_torch.grip import GripRegulator, GripSettings, squeeze_direction
 
 from .kinematics import PLANNER_FINGERS, HandModel
 
-__all__ = ["GripControl", "squeeze_offset"]
+__all__ = ["GripControl", "squeeze_basis", "squeeze_offset"]
 
 
 def _inward(tips: np.ndarray, normals: np.ndarray | None) -> np.ndarray:
@@ -49,14 +49,28 @@ def _inward(tips: np.ndarray, normals: np.ndarray | None) -> np.ndarray:
     return u / np.maximum(np.linalg.norm(u, axis=1, keepdims=True), 1e-12)
 
 
+def squeeze_basis(model: HandModel, q16: np.ndarray, tips: np.ndarray, normals: np.ndarray | None = None) -> np.ndarray:
+    """Joint offsets (F, 16) per metre of squeeze of each planner finger at ``q16``: row ``f`` moves
+    fingertip ``f`` into the object (against ``normals``, else toward the centroid of ``tips``) by one
+    damped least-squares step of its position Jacobian (:func:`anfis_torch.grip.squeeze_direction`);
+    zero outside the finger's joints."""
+    u = _inward(tips, normals)
+    _, jac = model.finger_jacobian(q16)  # (4, 3, J)
+    dq = squeeze_direction(jac[list(PLANNER_FINGERS)], u)  # (F, J)
+    out = np.zeros((len(PLANNER_FINGERS), 16))
+    for k, f in enumerate(PLANNER_FINGERS):
+        out[k, 4 * f : 4 * f + 4] = dq[k]
+    return out
+
+
 def squeeze_offset(model: HandModel, q16: np.ndarray, tips: np.ndarray, depth: float | np.ndarray,
                    normals: np.ndarray | None = None) -> np.ndarray:
     """Joint offsets (16,) that move each planner fingertip ``depth`` into the object: against
     the object's outward contact ``normals`` when given, else toward the centroid of ``tips``.
 
     One damped least-squares step of each finger's position Jacobian at ``q16``
-    (:func:`anfis_torch.grip.squeeze_direction`): for a squeeze of a few millimetres it sets the
-    grasp force, it does not place the tip.  The ring finger's offsets are zero.
+    (:func:`squeeze_basis`): for a squeeze of a few millimetres it sets the grasp force, it does
+    not place the tip.  The ring finger's offsets are zero.
 
     Args:
         model: hand model; q16: (16,) joints the offset applies to; tips: (F, 3) the planner's
@@ -64,17 +78,11 @@ def squeeze_offset(model: HandModel, q16: np.ndarray, tips: np.ndarray, depth: f
             or (F,) each (0: no offset); normals: (F, 3) outward unit normals of the object at the
             contacts (the planner's).
     """
-    out = np.zeros(16)
     depth = np.broadcast_to(np.asarray(depth, dtype=float), (len(PLANNER_FINGERS),))
     if not np.any(depth > 0.0):
-        return out
-    u = _inward(tips, normals)
-    _, jac = model.finger_jacobian(q16)  # (4, 3, J)
-    jf = jac[list(PLANNER_FINGERS)]  # (F, 3, J)
-    dq = depth[:, None] * squeeze_direction(jf, u)  # (F, J)
-    for k, f in enumerate(PLANNER_FINGERS):
-        out[4 * f : 4 * f + 4] = dq[k]
-    return out
+        _inward(tips, normals)  # the same checks of the inputs
+        return np.zeros(16)
+    return depth @ squeeze_basis(model, q16, tips, normals)
 
 
 class GripControl:
@@ -98,7 +106,8 @@ class GripControl:
         self.regulator = GripRegulator(len(PLANNER_FINGERS), self.squeeze_m, grip)
         self._n = 0
         self._steps = 0
-        self._at: tuple[np.ndarray, np.ndarray, np.ndarray | None] | None = None
+        self._basis = np.zeros((len(PLANNER_FINGERS), 16))  # (F, 16) of the last step
+        self._inward = np.zeros((len(PLANNER_FINGERS), 3))
         self.offsets = np.zeros(16)
 
     @property
@@ -109,9 +118,12 @@ class GripControl:
     def step(self, goal16: np.ndarray, tips: np.ndarray, normals: np.ndarray | None) -> np.ndarray:
         """The offsets at new planner targets ``goal16`` (16,) with the planner's ``tips`` (F, 3) and
         outward ``normals`` (F, 3) or None (toward the centroid)."""
-        self._at = (np.asarray(goal16, dtype=float).copy(), np.asarray(tips, dtype=float), normals)
         self._steps += 1
-        self.offsets = squeeze_offset(self.model, goal16, tips, self.depth, normals)
+        if self.squeeze_m <= 0.0:
+            return self.offsets  # zeros
+        self._basis = squeeze_basis(self.model, goal16, tips, normals)
+        self._inward = _inward(tips, normals)
+        self.offsets = self.depth @ self._basis
         return self.offsets
 
     def cycle(self, q16: np.ndarray, cmd16: np.ndarray) -> np.ndarray:
@@ -121,9 +133,8 @@ class GripControl:
         self._n += 1
         if not self.active or self._steps < 2 or self._n % self.every:
             return self.offsets
-        goal, tips, normals = self._at
-        measured = self.model.fingertips(q16)  # (F, 3) from the encoders
-        planned = self.model.fingertips(cmd16)  # (F, 3) where the command puts them
-        self.regulator.update(measured, planned, _inward(tips, normals))
-        self.offsets = squeeze_offset(self.model, goal, tips, self.depth, normals)
+        # (F, 3) each: from the encoders, and where the command puts them
+        measured, planned = self.model.fingertips_many(np.stack([q16, cmd16]))
+        self.regulator.update(measured, planned, self._inward)
+        self.offsets = self.depth @ self._basis  # the step's Jacobian steps, the new depths
         return self.offsets

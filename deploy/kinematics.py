@@ -90,6 +90,13 @@ class HandModel:
         """Planner fingertips f1 index, f2 thumb, f3 middle.  q: (16,) -> (F, 3)"""
         return self.fingertips_all(q)[self._planner]
 
+    def fingertips_many(self, q: np.ndarray) -> np.ndarray:
+        """Planner fingertips of several joint vectors in one pass.  q: (B, 16) -> (B, F, 3)"""
+        a = np.asarray(q, dtype=np.float64)
+        if a.ndim != 2 or a.shape[1] != 16:
+            raise ValueError(f"expected joint vectors of shape (B, 16), got {a.shape}")
+        return fk_numpy(a.reshape(-1, 4, 4), self._chain)[:, self._planner]
+
     def finger_jacobian(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Tip positions and position Jacobians of the CAN fingers.  q: (16,) -> ((4, 3), (4, 3, J))"""
         p, jac = fk_jacobian_numpy(self._a(q).reshape(1, 4, 4), self._chain)

@@ -100,3 +100,11 @@ def test_bad_urdf_is_named():
         from deploy.kinematics import load_hand_model
 
         load_hand_model("/nonexistent/hand.urdf")
+
+
+def test_fingertips_many_equals_one_at_a_time(model):
+    rng = np.random.default_rng(0)
+    q = rng.uniform(model.lower, model.upper, size=(5, 16))
+    np.testing.assert_allclose(model.fingertips_many(q), np.stack([model.fingertips(x) for x in q]), rtol=0, atol=1e-15)
+    with pytest.raises(ValueError, match=r"\(B, 16\)"):
+        model.fingertips_many(q[0])
