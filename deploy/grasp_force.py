@@ -14,11 +14,11 @@ On flat faces a squeeze toward the centroid also pushes along the face and
 uses up friction; along the learned normals it pushes where the physics check in
 ``anfis_torch.sim`` pushes.
 
-With ``control.grip.enabled`` (the default) the depth is not fixed: :class:`GripControl` runs the
-regulator of :mod:`anfis_torch.grip` on the measured joints (the fingertips of the
-encoders against the fingertips of the command) and deepens a finger's squeeze where
-the object's surface moved away from the plan since the first planner step, as the physics check's
-``physics.grip`` does.
+With ``control.grip.enabled`` (the default) the depth is not fixed:
+:class:`GripControl` runs the regulator of :mod:`anfis_torch.grip` on the measured
+joints (the fingertips of the encoders against the fingertips of the command) and
+deepens a finger's squeeze where the object's surface moved away from the plan since
+the first planner step, as the physics check's ``physics.grip`` does.
 
 Shapes: q16 (16,) URDF order; tips (F, 3) planner fingers f1, f2, f3.
 """

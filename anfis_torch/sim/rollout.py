@@ -23,11 +23,12 @@ held its targets for ``hold_s``), relative to the settled grasp:
   the fingertip centroid (the rollout stops there), or at the end fewer than
   ``min_contacts`` fingertips touch it.
 
-With ``settings.grip.enabled`` (the default) the squeeze is not fixed: every ``grip.period_s`` the
-regulator of :mod:`anfis_torch.grip` reads the fingertips (the encoders' forward
-kinematics; the object is not looked at) and deepens a finger's target where the
-object's surface moved away from the plan since the grasp settled; the extra depth enters the targets through each finger's
-damped least-squares step (:func:`~anfis_torch.grip.squeeze_direction`).
+With ``settings.grip.enabled`` (the default) the squeeze is not fixed: every
+``grip.period_s`` the regulator of :mod:`anfis_torch.grip` reads the fingertips (the
+encoders' forward kinematics; the object is not looked at) and deepens a finger's
+target where the object's surface moved away from the plan since the grasp settled;
+the extra depth enters the targets through each finger's damped least-squares step
+(:func:`~anfis_torch.grip.squeeze_direction`).
 
 Shapes: T commanded steps, F fingers, J joints.
 """
