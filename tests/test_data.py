@@ -74,12 +74,14 @@ def test_joints_are_a_function_of_the_fingertips(hand: AllegroHand, full: Datase
     assert same.mean() >= 0.99, f"expected >= 99 % of (sample, finger) equal, got {same.mean():.4f}"
 
 
-def test_generation_is_deterministic(hand: AllegroHand, small: Dataset):
-    again = generate_dataset(GeneratorSettings(objects=DEFAULT_OBJECTS[:2], sequences_per_axis=1), seed=3, hand=hand)
+def test_generation_is_deterministic(hand: AllegroHand):
+    """One object, one grasp per axis: small enough to generate three times (about 4 s each)."""
+    settings = GeneratorSettings(objects=DEFAULT_OBJECTS[:1], sequences_per_axis=1)
+    first, again = (generate_dataset(settings, seed=3, hand=hand) for _ in range(2))
     for name in ("object", "sequence", "axis", "sense", "step", "p_k", "q_next", "seq_q0", "seq_reason"):
-        np.testing.assert_array_equal(getattr(again, name), getattr(small, name))
-    other = generate_dataset(GeneratorSettings(objects=DEFAULT_OBJECTS[:2], sequences_per_axis=1), seed=4, hand=hand)
-    assert not np.array_equal(other.seq_p0, small.seq_p0)
+        np.testing.assert_array_equal(getattr(again, name), getattr(first, name))
+    other = generate_dataset(settings, seed=4, hand=hand)
+    assert not np.array_equal(other.seq_p0, first.seq_p0)
 
 
 def test_save_load_roundtrip(tmp_path, small: Dataset):
