@@ -36,7 +36,8 @@ Shapes: F fingers.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
+from typing import Any, Mapping
 
 import numpy as np
 
@@ -68,6 +69,17 @@ class GripSettings:
             raise ValueError(f"expected 0 <= max_m <= 20 mm, got max_m {self.max_m}")
         if not 0.0 < self.gain <= 1.0 or not self.period_s > 0:
             raise ValueError(f"expected 0 < gain <= 1 and period_s > 0, got gain {self.gain}, period_s {self.period_s}")
+
+    @classmethod
+    def from_mapping(cls, cfg: Mapping[str, Any] | None, where: str = "grip") -> "GripSettings":
+        """From a config mapping (``physics.grip``, ``control.grip``); null or missing keys keep their
+        defaults, an unknown key is refused (``where`` names the mapping in the error)."""
+        cfg = dict(cfg or {})
+        names = {f.name for f in fields(cls)}
+        unknown = sorted(set(cfg) - names)
+        if unknown:
+            raise ValueError(f"expected {where} keys among {sorted(names)}, got unknown {unknown}")
+        return cls(**{k: v for k, v in cfg.items() if v is not None})
 
 
 class GripRegulator:

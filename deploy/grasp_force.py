@@ -100,7 +100,6 @@ class GripControl:
     def __init__(self, model: HandModel, squeeze_m: float, grip: GripSettings, period_s: float) -> None:
         self.model = model
         self.squeeze_m = float(squeeze_m)
-        self.grip = grip
         self.active = grip.enabled and self.squeeze_m > 0.0
         self.every = max(1, int(round(grip.period_s / period_s)))
         self.regulator = GripRegulator(len(PLANNER_FINGERS), self.squeeze_m, grip)

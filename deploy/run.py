@@ -15,7 +15,6 @@ missed cycles.  The work is :func:`run_deploy`, callable from tests.
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 import os
 import signal
@@ -65,16 +64,6 @@ def _get(cfg: Mapping[str, Any], key: str, default: Any = None) -> Any:
     return default if v is None else v
 
 
-def _grip(cfg: Mapping[str, Any] | None) -> GripSettings:
-    """GripSettings from ``control.grip`` (the keys of ``physics.grip``; null or missing: off)."""
-    cfg = dict(cfg or {})
-    names = {f.name for f in dataclasses.fields(GripSettings)}
-    unknown = sorted(set(cfg) - names)
-    if unknown:
-        raise ValueError(f"expected control.grip keys among {sorted(names)}, got unknown {unknown}")
-    return GripSettings(**{k: v for k, v in cfg.items() if v is not None})
-
-
 def loop_config(cfg: Mapping[str, Any]) -> LoopConfig:
     """LoopConfig from the deploy config (``configs/deploy/deploy.yaml`` layout)."""
     axis = axis_index(str(cfg["axis"]))
@@ -104,7 +93,7 @@ def loop_config(cfg: Mapping[str, Any]) -> LoopConfig:
         lookahead=bool(_get(c, "lookahead", True)),
         planner_checks=bool(_get(c, "planner_checks", True)),
         squeeze_along=str(_get(c, "squeeze_along", "normals")),
-        grip=_grip(c.get("grip")),
+        grip=GripSettings.from_mapping(c.get("grip"), "control.grip"),
         ring_pose_deg=None if ring is None else tuple(float(v) for v in ring),
         startup_timeout_s=float(_get(c, "startup_timeout_s", 1.0)),
         max_run_s=None if _get(c, "max_run_s") is None else float(c["max_run_s"]),

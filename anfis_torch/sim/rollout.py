@@ -230,14 +230,16 @@ class PhysicsRollout:
 
         def control(k0: int, k1: int, f: float, i: int) -> np.ndarray:
             """Servo targets at fraction ``f`` from step ``k0`` to ``k1`` (physics step ``i`` of it)."""
-            base = targets[k0] + f * (targets[k1] - targets[k0])
+            def lerp(a: np.ndarray) -> np.ndarray:
+                return a[k0] + f * (a[k1] - a[k0])
+
+            base = lerp(targets)
             if not grip.enabled:
                 return base
             if i % every == 0:
-                planned = g_tips[k0] + f * (g_tips[k1] - g_tips[k0])
-                inward = g_in[k0] + f * (g_in[k1] - g_in[k0])
-                regulator.update(sc.fingertips(), planned, inward)
-            return base + (regulator.depth - gs.squeeze_m) @ (g16[k0] + f * (g16[k1] - g16[k0]))
+                regulator.update(sc.fingertips(), lerp(g_tips), lerp(g_in))
+            extra = regulator.depth - gs.squeeze_m  # (F,) beyond the squeeze in ``targets``
+            return base + extra @ lerp(g16) if extra.any() else base
 
         t_len = q.shape[0] - 1
         tips0 = settled.tips
