@@ -113,7 +113,7 @@ def main() -> None:
 
     from anfis_torch.planning import pp_key
     from anfis_torch.training.export import export_planner, export_planner_pt2
-    from deploy.planner_file import load_planner
+    from anfis_torch.deploy.planner_file import load_planner
 
     # the TorchScript file of this code (the run's file may be older), checked against the run's
     scripted = export_planner(eager, tmp / "planner.pt")

@@ -48,7 +48,7 @@ import torch
 
 from .safety import PlannerFault
 
-__all__ = ["PlannerFileError", "LoadedPlanner", "Step", "load_planner", "PT2_FORMAT", "STOP_NAMES"]
+__all__ = ["PlannerFileError", "LoadedPlanner", "AOTIProgram", "Step", "load_planner", "PT2_FORMAT", "STOP_NAMES"]
 
 #: the ``planner.pt2`` metadata format this loader reads
 PT2_FORMAT = "anfis-planner-pt2/2"
@@ -224,11 +224,32 @@ def _pt2_metadata(path: Path) -> tuple[dict, bool]:
     return meta, any("/data/aotinductor/" in n for n in names)
 
 
+class AOTIProgram:
+    """An AOTInductor planner package called with its flat tensor list.
+
+    ``torch._inductor.aoti_load_package`` returns a module whose call flattens the arguments
+    and rebuilds the outputs through pytrees, about 70 us of Python per call on a 2-core
+    machine, half of the planner step.  The planner's signature is fixed (two tensors in,
+    six out, :func:`anfis_torch.training.export.export_planner_pt2`), so the loop calls the
+    package's runner with the list itself (``loader.run``); where a torch version has no such
+    runner the package's own call is used.
+    """
+
+    def __init__(self, package: Callable) -> None:
+        self.package = package
+        self._run = getattr(getattr(package, "loader", None), "run", None)
+
+    def __call__(self, fingertips: torch.Tensor, bank: torch.Tensor) -> Any:
+        if self._run is None:
+            return self.package(fingertips, bank)
+        return tuple(self._run([fingertips, bank]))
+
+
 def _load_pt2(path: Path) -> LoadedPlanner:
     meta, aoti = _pt2_metadata(path)
     try:
         if aoti:
-            module = torch._inductor.aoti_load_package(str(path))
+            module = AOTIProgram(torch._inductor.aoti_load_package(str(path)))
         else:
             module = torch.export.load(str(path)).module()
     except Exception as err:  # torch raises several error types for a damaged archive

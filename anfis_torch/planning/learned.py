@@ -12,14 +12,22 @@ of tensor ops, not arithmetic, so computing 54 tiny systems in one pass is
 cheaper than selecting parameters first, and there is no Python loop and no
 per-bank module in the forward.
 
-For the same reason :meth:`ANFISPlanner.plan` (what the deploy loop calls every
-cycle) evaluates the IK and N banks, which both read the next fingertips, as one
-stacked bank of ``12 + 9 + 9`` systems (the second N copy serves the exported
-program's normals of its input), and the checks run as few tensor ops
-(:func:`~.analytical.check_state` compares all per-finger bounds at once; the
-friction check takes the meeting point from the same eigendecomposition as the
-principal direction).  ``tests/training/test_planner_step.py`` holds the step to
-the values it gave before (golden cases) and the checks to a naive restatement.
+For the same reason every bank runs in its inference form
+(:class:`~.flat_bank.FlatBank`, about a dozen ops for any number of systems) on
+the flattened fingertips: the PP frame (the fingertips minus their centroid or
+the thumb) and the residual (``P_k+1 = P_k + PP``) are linear in the fingertips
+and fold into the bank's one matrix product, so the PP bank returns the next
+fingertips of all six banks.  The IK and N banks, which both read the next
+fingertips, run as one stacked bank of ``12 + 9 + 9`` systems (the second N
+copy gives the normals at the step's input, which the exported program returns)
+from ``[next, input]``; :meth:`ANFISPlanner.forward` reads its joints from the
+same call, so every entry point gives the same joints to the last bit.  The
+checks run as few tensor ops (:func:`~.analytical.check_state` compares all
+per-finger bounds at once; the friction check takes the meeting point from the
+same eigendecomposition as the principal direction).
+``tests/training/test_planner_step.py`` holds the step to the values it gave
+before (golden cases) and the checks to a naive restatement;
+``tests/training/test_flat_bank.py`` holds the inference form to the banks.
 """
 
 from __future__ import annotations
@@ -32,6 +40,7 @@ from torch import Tensor, nn
 from ..geometry import AXES
 from ..hand import AllegroHand, ChainParams, fk_pose
 from ..model import ANFIS, stack_banks
+from .flat_bank import FlatBank
 from .analytical import AnalyticalSettings, PlannerOptions, PlannerTensors, check_state
 
 __all__ = ["ANFISPlanner", "Feasibility", "PP_FRAMES", "PP_KEYS", "frame_origin", "pp_key", "pp_origin"]
@@ -201,12 +210,10 @@ class ANFISPlanner(nn.Module):
                              f"S={normal_bank.n_systems}, D={normal_bank.n_inputs}")
         dt = self.pp.consequent.theta.dtype
         self.normal = _stack_banks([normal_bank]) if normal_bank is not None else ANFIS(9, 3, 2, dtype=dt)
-        # IK and N read the same next fingertips: one bank of 12 + 9 + 9 systems evaluates the joints and
-        # the normals there (and the normals of a second set of fingertips: the export's input normals)
-        # in one call, the systems' arithmetic the same as in ``ik`` and ``normal``; banks of two
-        # structures cannot be stacked and are called one after the other
+        # IK and N read the same next fingertips: one bank of 12 + 9 (+ 9) systems evaluates the joints
+        # and the normals there (and the normals of a second set of fingertips: the export's input
+        # normals) in one call; banks of two structures cannot be stacked and are called one by one
         self.ikn_stacked = self.has_normals and self.ik.structure() == self.normal.structure()
-        self.ikn = _stack_banks([self.ik, self.normal, self.normal]) if self.ikn_stacked else self.ik
         self.feasibility = feasibility if feasibility is not None else Feasibility(None, dtype=dt)
         if pp_frame not in PP_FRAMES:
             raise ValueError(f"expected pp_frame in {PP_FRAMES}, got {pp_frame!r}")
@@ -214,31 +221,75 @@ class ANFISPlanner(nn.Module):
         self.pp_frame_code = PP_FRAMES.index(pp_frame)
         self.n_pp = 9
         dtype = self.pp.consequent.theta.dtype
+        # finger of each PP and IK system (the ANFIS banks' own input rows, for callers of ``pp``/``ik``)
         self.register_buffer("pp_finger", torch.arange(len(PP_KEYS) * 9) % 9 // 3)  # (6 * 9,)
         self.register_buffer("ik_finger", torch.arange(N_FINGERS * N_JOINTS) // N_JOINTS)  # (12,)
-        # rows of [next fingertips, the same in the PP frame, other fingertips in the PP frame] (3 F) that
-        # feed the 12 + 9 + 9 systems of ``ikn``; ``ikn_rows_2``: the next ones twice (:meth:`plan`)
-        n_rows = self.pp_finger[:9]
-        self.register_buffer("ikn_rows", torch.cat([self.ik_finger, N_FINGERS + n_rows, 2 * N_FINGERS + n_rows]))
-        self.register_buffer("ikn_rows_2", torch.cat([self.ik_finger, N_FINGERS + n_rows, N_FINGERS + n_rows]))
         self.register_buffer("input_lower", input_lower.detach().to(dtype).clone())
         self.register_buffer("input_upper", input_upper.detach().to(dtype).clone())
+        self.rebuild_inference_()
+
+    @torch.jit.unused
+    def rebuild_inference_(self) -> None:
+        """(Re)build the banks' inference forms (:class:`~.flat_bank.FlatBank`) from their current
+        parameters.  The constructor builds them; :func:`~anfis_torch.training.export.export_planner`
+        and ``export_planner_pt2`` rebuild them before they check and write the planner, so a bank
+        changed after construction reaches the file.
+
+        Rows: the fingertips flattened ``x (B, F * 3)``, finger-major.  The PP bank reads them in the
+        PP frame (``x - origin(x)``, linear in ``x``: folded into its product) and adds its residual
+        (or the origin) the same way, so that its outputs are the next fingertips of all six banks;
+        the IK and N banks read ``[next (B, 9), x (B, 9)]``: the joints and the normals at the next
+        fingertips and the normals at the input, in one call where they stack.
+        """
+        dt = self.pp.consequent.theta.dtype
+        dev = self.pp.consequent.theta.device
+        coord = torch.arange(3)
+        pp_finger, ik_finger = self.pp_finger.cpu(), self.ik_finger.cpu()
+        n_finger = pp_finger[:9]
+        width = 3 * N_FINGERS
+
+        def cols(rows: Tensor) -> Tensor:  # (S,) feature block of each system -> (S, D) columns
+            return 3 * rows[:, None] + coord
+
+        eye = torch.eye(width, dtype=dt, device=dev)
+        origin = torch.zeros(width, width, dtype=dt, device=dev)  # x @ origin: each coordinate's frame origin
+        for f in range(N_FINGERS):
+            for c in range(3):
+                if self.pp_frame_code == 1:
+                    origin[c::3, 3 * f + c] = 1.0 / N_FINGERS
+                elif self.pp_frame_code == 2:
+                    origin[3 + c, 3 * f + c] = 1.0
+        rel = eye - origin  # x @ rel: the fingertips in the PP frame
+        # system 9 k + j gives coordinate j of the next fingertips: plus x_j (residual) or the origin
+        through = (eye if self.pp_residual else origin).repeat(1, len(PP_KEYS))  # (9, 6 * 9)
+        self.pp_flat = FlatBank(self.pp, cols(pp_finger), width, projection=rel, passthrough=through)
+        self.ik_flat = FlatBank(self.ik, cols(ik_finger), width)
+        self.normal_flat = FlatBank(self.normal, cols(n_finger), width, projection=rel)
+        # [next, x] -> [next, next in the PP frame, x in the PP frame]: IK, N at next, N at x
+        zero = torch.zeros_like(eye)
+        ikn_rows = torch.cat([torch.cat([eye, rel, zero], 1), torch.cat([zero, zero, rel], 1)], 0)  # (18, 27)
+        self.ikn_flat = FlatBank(stack_banks([self.ik, self.normal, self.normal]),
+                                 cols(torch.cat([ik_finger, N_FINGERS + n_finger, 2 * N_FINGERS + n_finger])),
+                                 3 * width, projection=ikn_rows) if self.ikn_stacked else self.ik_flat
 
     def forward(self, fingertips: Tensor, axis: int, sense: int) -> Tuple[Tensor, Tensor]:
         """``fingertips (B, F, 3), axis, sense -> (fingertips_next (B, F, 3), joints (B, F, J))``."""
         self._check_fingertips(fingertips)
         key = self._key(axis, sense)
-        pp_all, rel = self._pp_all(fingertips)  # (B, 6 * 9)
-        nxt = self._next(fingertips, rel, pp_all.narrow(1, key * self.n_pp, self.n_pp))
-        return nxt, self._ik(nxt)
+        b = fingertips.size(0)
+        x = fingertips.reshape(b, 9)
+        nxt = self.pp_flat(x).narrow(1, key * self.n_pp, self.n_pp)  # (B, 9)
+        return nxt.view(b, 3, 3), self._joints(nxt, x)
 
     def forward_bank(self, fingertips: Tensor, bank: Tensor) -> Tuple[Tensor, Tensor]:
         """:meth:`forward` with the PP bank as a tensor: ``bank`` () or (1,) int64,
         ``2 * axis + (sense > 0)`` (:func:`pp_key`).  The same ops as :meth:`forward`,
         with a gather for the bank, so that ``torch.export`` keeps it an input."""
         self._check_fingertips(fingertips)
-        nxt = self._next_bank(fingertips, bank)
-        return nxt, self._ik(nxt)
+        b = fingertips.size(0)
+        x = fingertips.reshape(b, 9)
+        nxt = self._next_bank(x, bank)
+        return nxt.view(b, 3, 3), self._joints(nxt, x)
 
     def _key(self, axis: int, sense: int) -> int:
         if axis < 0 or axis > 2 or (sense != 1 and sense != -1):
@@ -250,69 +301,48 @@ class ANFISPlanner(nn.Module):
         if fingertips.dim() != 3 or fingertips.size(1) != 3 or fingertips.size(2) != 3:
             raise ValueError("expected fingertips of shape (B, 3, 3), got " + str(list(fingertips.shape)))
 
-    def _pp_all(self, fingertips: Tensor) -> Tuple[Tensor, Tensor]:
-        """All six PP banks at once: ``(B, F, 3) -> ((B, 6 * 9), rel (B, F, 3))``, ``rel`` the
-        fingertips in the PP frame."""
-        rel = self._rel(fingertips)
-        return self.pp(rel.index_select(1, self.pp_finger)), rel
+    def _next_bank(self, x: Tensor, bank: Tensor) -> Tensor:
+        """The next fingertips of PP bank ``bank`` (() or (1,) int64): ``x (B, 9) -> (B, 9)``."""
+        b = x.size(0)
+        return self.pp_flat(x).view(b, -1, self.n_pp).index_select(1, bank.reshape(1)).view(b, self.n_pp)
 
-    def _rel(self, fingertips: Tensor) -> Tensor:
-        """``(B, F, 3) -> (B, F, 3)`` the fingertips in the PP frame."""
-        if self.pp_frame_code != 0:
-            return fingertips - frame_origin(fingertips, self.pp_frame_code)
-        return fingertips
-
-    def _next(self, fingertips: Tensor, rel: Tensor, pp: Tensor) -> Tensor:
-        """One bank's PP outputs ``pp (B, 9)`` -> next fingertips ``(B, F, 3)``."""
-        nxt = pp.reshape(fingertips.size(0), 3, 3)  # (B, F, 3)
-        if self.pp_residual:
-            return nxt + fingertips
-        if self.pp_frame_code != 0:
-            return nxt + (fingertips - rel)
-        return nxt
-
-    def _next_bank(self, fingertips: Tensor, bank: Tensor) -> Tensor:
-        """:meth:`_next` of the PP bank ``bank`` (() or (1,) int64): ``(B, F, 3) -> (B, F, 3)``."""
-        pp_all, rel = self._pp_all(fingertips)  # (B, 6 * 9)
-        b = fingertips.size(0)
-        pp = pp_all.view(b, -1, self.n_pp).index_select(1, bank.reshape(1)).view(b, self.n_pp)
-        return self._next(fingertips, rel, pp)
-
-    def _ik(self, nxt: Tensor) -> Tensor:
-        """``(B, F, 3) -> (B, F, J)`` the IK bank's joints."""
-        return self.ik(nxt.index_select(1, self.ik_finger)).reshape(nxt.size(0), 3, 4)
+    def _joints(self, nxt: Tensor, x: Tensor) -> Tensor:
+        """The IK bank's joints: ``nxt (B, 9)``, the step's input ``x (B, 9)`` -> ``(B, F, J)``
+        (from the stacked IK + N + N call where the banks stack: the joints of :meth:`plan`)."""
+        b = nxt.size(0)
+        if self.ikn_stacked:
+            return self.ikn_flat(torch.cat([nxt, x], 1)).narrow(1, 0, 12).reshape(b, 3, 4)
+        return self.ik_flat(nxt).reshape(b, 3, 4)
 
     def _unit(self, n: Tensor) -> Tensor:
         return n / torch.linalg.vector_norm(n, dim=-1, keepdim=True).clamp_min(1e-12)
 
-    def _raw_normals(self, fingertips: Tensor, rel: Tensor) -> Tensor:
-        """``(B, F, 3)``, the same in the PP frame -> ``(B, F, 3)`` outward normals, not yet unit."""
+    def _raw_normals(self, x: Tensor) -> Tensor:
+        """``x (B, 9) -> (B, F, 3)`` outward normals, not yet unit."""
+        b = x.size(0)
         if self.has_normals:
-            return self.normal(rel.index_select(1, self.pp_finger.narrow(0, 0, 9))).reshape(fingertips.size(0), 3, 3)
-        return fingertips - fingertips.mean(1, keepdim=True)
+            return self.normal_flat(x).view(b, 3, 3)
+        p = x.view(b, 3, 3)
+        return p - p.mean(1, keepdim=True)
 
-    def _ik_normals(self, nxt: Tensor, other: Optional[Tensor] = None) -> Tuple[Tensor, Tensor, Tensor]:
-        """``nxt (B, F, 3) -> (joints (B, F, J), unit normals (B, F, 3), unit normals of other (B, F, 3))``:
-        :meth:`_ik` and :meth:`normals` of the next fingertips (and :meth:`normals` of ``other``, or of
-        ``nxt`` again when ``None``), in one call of the stacked IK + N + N bank where they stack."""
-        rel = self._rel(nxt)
+    def _ik_normals(self, nxt: Tensor, x: Tensor) -> Tuple[Tensor, Tensor, Tensor]:
+        """``nxt (B, 9), x (B, 9) -> (joints (B, F, J), unit normals (B, F, 3), unit normals at x
+        (B, F, 3))``: the joints and :meth:`normals` of the next fingertips and the normals of the
+        step's input, in one call of the stacked IK + N + N bank where they stack."""
+        b = nxt.size(0)
         if self.ikn_stacked:
-            b = nxt.size(0)
-            if other is None:
-                x = torch.cat([nxt, rel], 1).index_select(1, self.ikn_rows_2)
-            else:
-                x = torch.cat([nxt, rel, self._rel(other)], 1).index_select(1, self.ikn_rows)
-            out = self.ikn(x)  # (B, 12 + 9 + 9)
-            n_next, n_other = self._unit(out.narrow(1, 12, 18).reshape(b, 2, 3, 3)).unbind(1)
-            return out.narrow(1, 0, 12).reshape(b, 3, 4), n_next, n_other
-        n = self._unit(self._raw_normals(nxt, rel))
-        return self._ik(nxt), n, (n if other is None else self.normals(other))
+            out = self.ikn_flat(torch.cat([nxt, x], 1))  # (B, 12 + 9 + 9)
+            n_next, n_in = self._unit(out.narrow(1, 12, 18).view(b, 2, 3, 3)).unbind(1)
+            return out.narrow(1, 0, 12).reshape(b, 3, 4), n_next, n_in
+        joints = self.ik_flat(nxt).reshape(b, 3, 4)
+        return joints, self._unit(self._raw_normals(nxt)), self._unit(self._raw_normals(x))
 
     @torch.jit.export
     def normals(self, fingertips: Tensor) -> Tensor:
         """``(B, F, 3) -> (B, F, 3)`` unit outward contact normals of the held object, as learned
         (or pointing away from the fingertip centroid, without a normal bank)."""
-        return self._unit(self._raw_normals(fingertips, self._rel(fingertips)))
+        self._check_fingertips(fingertips)
+        return self._unit(self._raw_normals(fingertips.reshape(fingertips.size(0), 9)))
 
     @torch.jit.export
     def plan(self, fingertips: Tensor, axis: int, sense: int) -> Tuple[Tensor, Tensor, Tensor, Tensor]:
@@ -326,19 +356,24 @@ class ANFISPlanner(nn.Module):
         """
         self._check_fingertips(fingertips)
         key = self._key(axis, sense)
-        pp_all, rel = self._pp_all(fingertips)  # (B, 6 * 9)
-        nxt = self._next(fingertips, rel, pp_all.narrow(1, key * self.n_pp, self.n_pp))
-        joints, normal, _ = self._ik_normals(nxt)
-        return nxt, joints, normal, self.feasibility(nxt, joints, normal)
+        b = fingertips.size(0)
+        x = fingertips.reshape(b, 9)
+        nxt = self.pp_flat(x).narrow(1, key * self.n_pp, self.n_pp)  # (B, 9)
+        joints, normal, _ = self._ik_normals(nxt, x)
+        p = nxt.view(b, 3, 3)
+        return p, joints, normal, self.feasibility(p, joints, normal)
 
     def plan_bank(self, fingertips: Tensor, bank: Tensor) -> Tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
         """:meth:`plan` with the PP bank as a tensor (see :meth:`forward_bank`), and the normals of the
         input fingertips (:meth:`normals`; the same bank call): ``(fingertips_next, joints, normals_next,
         reason, normals (B, F, 3))``."""
         self._check_fingertips(fingertips)
-        nxt = self._next_bank(fingertips, bank)
-        joints, normal, normal_in = self._ik_normals(nxt, fingertips)
-        return nxt, joints, normal, self.feasibility(nxt, joints, normal), normal_in
+        b = fingertips.size(0)
+        x = fingertips.reshape(b, 9)
+        nxt = self._next_bank(x, bank)
+        joints, normal, normal_in = self._ik_normals(nxt, x)
+        p = nxt.view(b, 3, 3)
+        return p, joints, normal, self.feasibility(p, joints, normal), normal_in
 
     @torch.jit.export
     def in_range(self, fingertips: Tensor) -> Tensor:

@@ -60,7 +60,10 @@ def check_planner(planner: ANFISPlanner, probes: Mapping[tuple, Tensor]) -> None
     """Raise :class:`PlannerExportError` unless every parameter and every output on ``probes`` is finite.
 
     probes: ``{(axis, sense): fingertips (B, F, 3)}``, e.g. the training inputs of each PP bank.
+    The planner's inference forms are rebuilt from its banks first
+    (:meth:`~anfis_torch.planning.ANFISPlanner.rebuild_inference_`).
     """
+    planner.rebuild_inference_()
     for name, t in planner.state_dict().items():
         if t.is_floating_point() and not bool(torch.isfinite(t).all()):
             raise PlannerExportError(f"refusing to write the planner: expected finite parameters, got "
@@ -88,6 +91,8 @@ def export_planner(planner: ANFISPlanner, path: Path, probes: Mapping[tuple, Ten
     """
     if probes is not None:
         check_planner(planner, probes)
+    else:
+        planner.rebuild_inference_()
     scripted = torch.jit.script(planner.eval())
     frozen = torch.jit.freeze(scripted, preserved_attrs=["plan", "normals", "in_range", "input_lower", "input_upper"])
     atomic_write(path, lambda p: torch.jit.save(frozen, str(p)))
@@ -120,6 +125,7 @@ def export_planner_pt2(planner: ANFISPlanner, path: Path, aoti: bool = False) ->
     package of it.  Returns the exported program.
     """
     planner = planner.eval()
+    planner.rebuild_inference_()
     lo, hi = planner.input_lower, planner.input_upper
     example = (lo + (hi - lo) * torch.linspace(0.25, 0.75, 2, dtype=lo.dtype).view(2, 1, 1),  # (2, F, 3)
                torch.tensor(0))

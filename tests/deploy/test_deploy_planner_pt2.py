@@ -13,7 +13,7 @@ from anfis_torch import ANFIS
 from anfis_torch.hand import AllegroHand
 from anfis_torch.planning import ANFISPlanner, Feasibility, StopReason
 from anfis_torch.training.export import PLANNER_FORMAT, STOP_NAMES, export_planner_pt2
-from deploy.planner_file import PT2_FORMAT, STOP_NAMES as DEPLOY_STOP_NAMES, PlannerFileError, load_planner
+from deploy.planner_file import PT2_FORMAT, STOP_NAMES as DEPLOY_STOP_NAMES, AOTIProgram, PlannerFileError, load_planner
 
 #: the new path needs no warning filters (pyproject's filter the TorchScript deprecations)
 no_deprecations = pytest.mark.filterwarnings("error::DeprecationWarning")
@@ -125,3 +125,17 @@ def test_aoti_package_equals_the_planner(tmp_path):
             want_p, want_q = planner(torch.as_tensor(tips).unsqueeze(0), axis, sense)
         np.testing.assert_allclose(p, want_p[0].numpy(), atol=1e-12, rtol=0)
         np.testing.assert_allclose(q, want_q[0].numpy(), atol=1e-12, rtol=0)
+    # the loop calls the package's runner with the flat tensor list (no pytree pass per step): the
+    # same outputs as the package's own call, at batch 1 and 3
+    assert isinstance(loaded.module, AOTIProgram) and loaded.module._run is not None
+    for b in (1, 3):
+        x = torch.rand(b, 3, 3, dtype=torch.float64, generator=torch.Generator().manual_seed(b)) * 0.1
+        flat, own = loaded.module(x, torch.tensor(4)), loaded.module.package(x, torch.tensor(4))
+        assert len(flat) == len(own) == 6
+        for a, w in zip(flat, own):
+            assert torch.equal(a, w)
+        with torch.no_grad():
+            want = planner.plan(x, 2, -1)
+        for a, w in zip(flat[:3], want[:3]):
+            torch.testing.assert_close(a, w, atol=1e-12, rtol=0)
+        assert flat[3].tolist() == want[3].tolist()

@@ -61,9 +61,10 @@ def test_plan_equals_the_golden_step(golden, tmp_path):
                 # batch 1, as the deploy loop calls it
                 for i in (0, 40, 63):
                     _assert_step(scripted.plan(x[i:i + 1], axis, sense), [w[i:i + 1] for w in want])
-                # forward and normals alone agree with plan
+                # forward and normals alone agree with plan (forward to the last bit: the same bank call)
                 nxt, q = scripted(x, axis, sense)
-                assert torch.equal(nxt, want[0]) and torch.equal(q, want[1])
+                step = scripted.plan(x, axis, sense)
+                assert torch.equal(nxt, step[0]) and torch.equal(q, step[1])
                 torch.testing.assert_close(scripted.normals(want[0]), want[2], atol=1e-13, rtol=0)
     assert {0, 2, 3, 6}.issubset(reasons)  # the golden cases exercise several checks
 
