@@ -115,7 +115,7 @@ def regressor_basis(model: ANFIS) -> Tensor:
     """``T (S, R*P, R*P)`` with design rows ``a = a' T``, where ``a'`` are the rows of the
     centred regressors ``[(x - mid) / half, 1]`` (block diagonal, one ``(P, P)`` block per rule)."""
     block = _rule_basis(model)  # (S, P, P)
-    s, p = block.shape[0], block.shape[1]
+    s = block.shape[0]
     eye_r = torch.eye(model.n_rules, dtype=block.dtype, device=block.device)
     k = model.n_consequent_params
     return torch.einsum("rt,spq->srptq", eye_r, block).reshape(s, k, k)

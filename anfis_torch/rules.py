@@ -26,7 +26,7 @@ T-norm is the product (``prod``, MATLAB's ``AndMethod='prod'``) or the minimum
 from __future__ import annotations
 
 import math
-from typing import List, Optional, Sequence, Tuple, Union
+from typing import List, Optional, Sequence, Union
 
 import torch
 from torch import Tensor, nn

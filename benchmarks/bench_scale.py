@@ -34,7 +34,6 @@ from __future__ import annotations
 import anfis_torch  # noqa: F401  (first: sets the OpenMP wait policy before torch loads)
 
 import argparse
-import json
 import math
 import os
 import resource

@@ -16,7 +16,6 @@ missed cycles.  The work is :func:`run_deploy`, callable from tests.
 from __future__ import annotations
 
 import logging
-import os
 import signal
 import sys
 import threading
@@ -35,7 +34,7 @@ from .loop import KD_DEFAULT, KP_DEFAULT, DeployLoop, LoopConfig, Progress, RunR
 from .outputs import final_line, summary_dict, write_run_dir
 from .planner_file import LoadedPlanner, load_planner
 from .recorder import RunRecorder
-from .safety import CLEAN_STOPS, DeployError
+from .safety import CLEAN_STOPS
 from .sim_hand import DEFAULT_POSE_DEG
 from .transport import BusConfig, Transport
 

@@ -106,6 +106,7 @@ def test_two_processes_equal_one_process():
         assert torch.equal(tr0, tr1) and torch.equal(be0, be1) and torch.equal(be0, ber), name
         if var is not None:
             torch.testing.assert_close(va0, var, rtol=0, atol=1e-10)
+            assert torch.equal(va0, va1), name
     for r in (0, 1):
         assert "expected every one of the 2 ranks to run the same fit_hybrid, got epochs from 3 to 4" \
             in ranks[r]["mismatch"]

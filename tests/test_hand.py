@@ -27,7 +27,6 @@ from anfis_torch.hand import (
     gravity_torques,
     joint_frames,
     mass_matrix_diagonal,
-    potential_energy,
     read_urdf,
 )
 

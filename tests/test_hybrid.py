@@ -52,7 +52,7 @@ def test_validation_keeps_each_systems_best_epoch():
 
 def test_streamed_fit_equals_full_batch_fit():
     g = torch.Generator().manual_seed(2)
-    x = torch.rand(500, 3, dtype=torch.float64)
+    x = torch.rand(500, 3, dtype=torch.float64, generator=g)
     y = torch.stack([x.sum(1), (x ** 2).sum(1), x.prod(1)], 1)
     m1, m2 = ANFIS(3, 3, 2, dtype=torch.float64), ANFIS(3, 3, 2, dtype=torch.float64)
     h1 = fit_hybrid(m1, x, y, epochs=10, batch_size=None, progress=False)

@@ -107,7 +107,7 @@ def test_planner_pt2_equals_the_torchscript_file(smoke_run):
 
 
 def test_banks_checkpoint_exports_to_fis(smoke_run, tmp_path):
-    from anfis_torch.fis import export_banks, load_banks_checkpoint, load_fis, read_bank
+    from anfis_torch.fis import export_banks, load_banks_checkpoint, read_bank
 
     out, _ = smoke_run
     banks, names = load_banks_checkpoint(out / "banks.pt")
