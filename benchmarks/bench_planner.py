@@ -76,6 +76,7 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=Path("planner_timing.png"))
     args = ap.parse_args()
     torch.set_num_threads(1)
+    torch.set_flush_denormal(True)  # as the deploy loop runs it: subnormals flushed to zero
 
     from anfis_torch.data.dataset import load_dataset
     from anfis_torch.geometry import grasp_area
@@ -150,7 +151,7 @@ def main() -> None:
         ]
         ana = timeit(lambda: analytical.step(p, q, axis, sense, area0=area0, objects=objects), args.iters // 3)
     load = os.getloadavg()
-    print(f"one planner iteration, batch 1, 1 thread, torch {torch.__version__}, load {load[0]:.1f} / {load[1]:.1f} "
+    print(f"one planner iteration, batch 1, 1 thread, subnormals flushed to zero, torch {torch.__version__}, load {load[0]:.1f} / {load[1]:.1f} "
           f"(1 / 5 min) on {os.cpu_count()} cores (paper: ANFIS 4.8 ms, analytical 1.0 ms)")
     print(f"{'planner':<24}{'forward us':>11}{'plan us':>9}{'p90 us':>8}{'mean us':>9}{'CPU us':>8}{'vs analytical':>15}")
     med_ana = statistics.median(ana.wall)

@@ -522,6 +522,10 @@ class DeployLoop:
         res.commanded_peak_deg = self.cfg.sense * self.cfg.angle_deg
         torch_threads = torch.get_num_threads()
         torch.set_num_threads(1)
+        # subnormal floats (the planner's far-out grades, its solver's tiny terms) take microcode
+        # assists on x86: an AOTInductor step took 250 us instead of 165 us on some grasps; flushed
+        # to zero (values below 2.2e-308 in float64) the step time does not hang on the input
+        flush = torch.set_flush_denormal(True)
         rt = set_realtime(self.cfg.rt_priority)
         res.realtime = rt.detail
         # another thread of this process holding the GIL (a simulated hand in a thread, the user's
@@ -553,6 +557,8 @@ class DeployLoop:
                 self.recorder.close()
             finally:
                 torch.set_num_threads(torch_threads)
+                if flush:
+                    torch.set_flush_denormal(False)  # a fresh process's default
                 sys.setswitchinterval(switch)
                 rt.restore()
                 if self.cfg.gc_off:

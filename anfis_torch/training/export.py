@@ -18,7 +18,7 @@ Two planner files, the same planner:
   dtype, ``input_lower`` / ``input_upper``) travels inside the file.  By default
   the file is the exported program (``torch.export.save``, a few seconds to
   write, loaded with ``torch.export.load``); with ``aoti=True`` it is an
-  AOTInductor package instead (compiled C++, as fast as TorchScript per step,
+  AOTInductor package instead (compiled C++, the fastest step: about 6x TorchScript's,
   about 40 s to compile on a 2-core machine), loaded with
   ``torch._inductor.aoti_load_package``.  ``deploy.planner_file.load_planner``
   reads both.
