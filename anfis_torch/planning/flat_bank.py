@@ -135,11 +135,11 @@ class FlatBank(nn.Module):
         self.n_rules = r
 
     def forward(self, features: Tensor) -> Tensor:
-        """``features (B, C) -> (B, S)``."""
+        """``features (B, C_in) -> (B, S)``: the caller's row (``row @ projection`` the features)."""
         if features.dim() != 2 or features.size(1) != self.n_features:
             raise ValueError("expected features of shape (B, " + str(self.n_features) + "), got "
                              + str(list(features.shape)))
-        n = features.size(0)  # features: the caller's row (B, C_in)
+        n = features.size(0)
         if not self.folded:
             x = torch.mm(features, self.projection).index_select(1, self.columns).view(n, self.n_systems, -1)
             return torch.addmm(self.bank(x), features, self.passthrough)  # (B, S)
