@@ -58,7 +58,9 @@ and the premise-gradient sums (``sums`` in :meth:`FusedEpoch.backward`, before
 
 from __future__ import annotations
 
-from typing import List, Optional, Tuple
+import threading
+from concurrent.futures import ThreadPoolExecutor
+from typing import List, Optional, Sequence, Tuple
 
 import torch
 from torch import Tensor
@@ -70,6 +72,54 @@ from .model import ANFIS
 from .rules import ScatterRules, symmetric_pairs
 
 __all__ = ["supports_fused", "default_chunk_size", "regressor_basis", "gram_index", "GaussScatter", "FusedEpoch"]
+
+_pool_lock = threading.Lock()
+_pool: List[Optional[ThreadPoolExecutor]] = [None]
+
+
+def _native_pool() -> ThreadPoolExecutor:
+    """The threads that run the native kernel's other parts (one pool per process, grown on demand)."""
+    with _pool_lock:
+        want = max(1, torch.get_num_threads() - 1)
+        if _pool[0] is None or _pool[0]._max_workers < want:
+            old, _pool[0] = _pool[0], ThreadPoolExecutor(max_workers=want, thread_name_prefix="anfis-native")
+            if old is not None:
+                old.shutdown(wait=False)
+        return _pool[0]
+
+
+def _native_call(fn, sizes: Sequence[int], per_system: Sequence[Optional[Tensor]], mask: int,
+                 tail: Sequence[Optional[Tensor]]) -> int:
+    """One native pass over all S systems, split into ``torch.get_num_threads()`` runs of systems.
+
+    The C passes treat every system on its own (its own sums, its own blocks), so a run over
+    systems ``s0 .. s1`` is the same arithmetic as that part of one run over all: the results are
+    the same to the bit.  ctypes releases the GIL for the call, so the runs proceed in parallel,
+    each in its own thread (the caller's thread takes the first).
+
+    Args:
+        fn: the C function; sizes: ``(S, D, M, P, N)``; per_system: tensors whose first dimension
+            is S (contiguous), passed before ``mask``; tail: the same after it; ``None``: NULL.
+
+    Returns:
+        0, or the first nonzero return code of a run.
+    """
+    n_sys = int(sizes[0])
+    parts = max(1, min(torch.get_num_threads(), n_sys))
+    bounds = [n_sys * i // parts for i in range(parts + 1)]
+
+    def ptr(t: Optional[Tensor], s0: int) -> Optional[int]:
+        return None if t is None else t.data_ptr() + s0 * t.stride(0) * t.element_size()
+
+    def run(i: int) -> int:
+        s0, s1 = bounds[i], bounds[i + 1]
+        return fn(s1 - s0, *sizes[1:], *(ptr(t, s0) for t in per_system), mask, *(ptr(t, s0) for t in tail))
+
+    if parts == 1:
+        return run(0)
+    futures = [_native_pool().submit(run, i) for i in range(1, parts)]
+    codes = [run(0)] + [f.result() for f in futures]
+    return next((c for c in codes if c != 0), 0)
 
 #: bytes of one chunk's largest working tensor.  Smaller chunks stay in L2 but pay the
 #: per-op overhead more often; on a 2-core Xeon (1 MiB L2) 2 to 4 MiB measured fastest.
@@ -332,16 +382,15 @@ class FusedEpoch:
         self.index = gram_index(m)  # (RP, RP)
         self.quadratic = None
 
-    def _native_args(self) -> Tuple:
-        """The arguments both C passes share: sizes, data, premises (contiguous), centring, floor mask."""
+    def _native_args(self) -> Tuple[Tuple[int, ...], List[Tensor], int]:
+        """What both C passes share: the sizes ``(S, D, M, P, N)``, the per-system tensors (data,
+        premises (contiguous), centring) and the floor mask."""
         m = self.model
         mf = m.membership
         a, b, c = (t.detach().contiguous() for t in (mf.a, mf.b, mf.c))
-        self._hold = (a, b, c)  # alive until the call returns
         mask = int(bool(b.min() < 1.0))  # as GBellMF.training_grades: s / t masked where t^2 is floored
-        return (m.n_systems, m.n_inputs, m.n_mfs, m.consequent.n_params, self.n,
-                self.x_native.data_ptr(), self.y_native.data_ptr(), a.data_ptr(), b.data_ptr(), c.data_ptr(),
-                self.mid.data_ptr(), self.half.data_ptr(), mask)
+        return ((m.n_systems, m.n_inputs, m.n_mfs, m.consequent.n_params, self.n),
+                [self.x_native, self.y_native, a, b, c, self.mid, self.half], mask)
 
     @property
     def n_chunks(self) -> int:
@@ -375,8 +424,9 @@ class FusedEpoch:
         if self.quadratic is not None:
             self.quadratic.update()
         if self.native is not None:
-            kept = None if self.kept_native is None else self.kept_native.data_ptr()
-            if self.native.gram(self.x_native.dtype)(*self._native_args(), pair_sums.data_ptr(), kept) != 0:
+            sizes, per_system, mask = self._native_args()
+            if _native_call(self.native.gram(self.x_native.dtype), sizes, per_system, mask,
+                            [pair_sums, self.kept_native]) != 0:
                 raise MemoryError("native kernel: out of memory for its block buffers")
         for i in range(0 if self.native is not None else self.n_chunks):
             nu, wbar, _ = self._strengths(i)
@@ -422,9 +472,9 @@ class FusedEpoch:
         if self.native is not None:
             sums64 = torch.zeros(s, d, mm, k, dtype=torch.float64)
             theta_c = theta_c.contiguous()
-            kept = None if self.kept_native is None else self.kept_native.data_ptr()
-            if self.native.backward(ref.dtype)(*self._native_args(), theta_c.data_ptr(), sse.data_ptr(),
-                                               sums64.data_ptr(), kept) != 0:
+            sizes, per_system, mask = self._native_args()
+            if _native_call(self.native.backward(ref.dtype), sizes, per_system, mask,
+                            [theta_c, sse, sums64, self.kept_native]) != 0:
                 raise MemoryError("native kernel: out of memory for its block buffers")
             return self._add_grads(sse, sums64.to(ref.dtype))
         quad = self.quadratic

@@ -17,6 +17,10 @@ build writes a temporary file in the same folder and renames it into place (``os
 so two processes building at once each install a complete library and a reader never sees
 half a file; a cached file that fails to load is rebuilt.
 
+Threads.  :mod:`anfis_torch.fused` splits each pass into ``torch.get_num_threads()`` runs of
+systems, called in parallel (ctypes releases the GIL; a small pool of Python threads): the C
+code treats every system on its own, so the results are those of one call to the bit.
+
 Fallback.  ``ANFIS_NATIVE=0`` (or ``false``/``off``/``no``), no compiler, a failed build or a
 library that does not load: :func:`load` returns ``None`` and the caller uses the torch
 kernel.  The reason is logged once per process (a ``RuntimeWarning`` for a failure, an

@@ -122,6 +122,29 @@ def test_fit_on_the_native_kernel_equals_the_torch_kernel_fit(monkeypatch):
     torch.testing.assert_close(runs[0], runs[1], rtol=1e-10, atol=0)
 
 
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_native_runs_split_over_threads_give_the_same_bits(dtype):
+    """With 2 or 3 threads the C passes run over runs of systems in parallel: every system on its
+    own, so the epoch's sums and the whole fit are those of one thread to the bit."""
+    _lib()
+    runs, before = {}, torch.get_num_threads()
+    for threads in (1, 2, 3):
+        with torch.no_grad():
+            torch.set_num_threads(threads)
+            try:
+                model, x, y = _bank(5, 3, 2, dtype=dtype, n=700, seed=4)
+                x = _hard_inputs(model, x)
+                epoch = _epoch(model, x, y, True)
+            finally:
+                torch.set_num_threads(before)
+        model, x, y = _bank(5, 3, 2, dtype=dtype, n=700, seed=5)
+        hist = fit_hybrid(model, x, y, epochs=4, progress=False, threads=threads)
+        runs[threads] = epoch + [hist.train_rmse] + [p.detach().clone() for p in model.parameters()]
+    for threads in (2, 3):
+        for a, b in zip(runs[threads], runs[1]):
+            assert torch.equal(a, b), threads
+
+
 def test_banks_outside_the_common_case_stay_on_torch():
     _lib()
     for kw in (dict(mf="gauss"), dict(n_mfs=[2, 3, 2])):
