@@ -58,6 +58,7 @@ and the premise-gradient sums (``sums`` in :meth:`FusedEpoch.backward`, before
 
 from __future__ import annotations
 
+import os
 import threading
 from concurrent.futures import ThreadPoolExecutor
 from typing import List, Optional, Sequence, Tuple
@@ -74,18 +75,21 @@ from .rules import ScatterRules, symmetric_pairs
 __all__ = ["supports_fused", "default_chunk_size", "regressor_basis", "gram_index", "GaussScatter", "FusedEpoch"]
 
 _pool_lock = threading.Lock()
-_pool: List[Optional[ThreadPoolExecutor]] = [None]
+#: (pool, its size, the pid that made it): a forked child has the parent's pool object but
+#: none of its threads, so it makes its own
+_pool: List[Optional[Tuple[ThreadPoolExecutor, int, int]]] = [None]
 
 
 def _native_pool() -> ThreadPoolExecutor:
     """The threads that run the native kernel's other parts (one pool per process, grown on demand)."""
     with _pool_lock:
         want = max(1, torch.get_num_threads() - 1)
-        if _pool[0] is None or _pool[0]._max_workers < want:
-            old, _pool[0] = _pool[0], ThreadPoolExecutor(max_workers=want, thread_name_prefix="anfis-native")
-            if old is not None:
-                old.shutdown(wait=False)
-        return _pool[0]
+        cur = _pool[0]
+        if cur is None or cur[2] != os.getpid() or cur[1] < want:
+            if cur is not None and cur[2] == os.getpid():
+                cur[0].shutdown(wait=False)
+            _pool[0] = (ThreadPoolExecutor(max_workers=want, thread_name_prefix="anfis-native"), want, os.getpid())
+        return _pool[0][0]
 
 
 def _native_call(fn, sizes: Sequence[int], per_system: Sequence[Optional[Tensor]], mask: int,
