@@ -80,12 +80,6 @@ def pp_origin(fingertips: Tensor, frame: str) -> Tensor:
     return frame_origin(fingertips, PP_FRAMES.index(frame))
 
 
-def _stack_banks(banks: List[ANFIS]) -> ANFIS:
-    """One ANFIS holding the systems of several same-structure banks, in order
-    (:func:`anfis_torch.model.stack_banks`: grid or scatter rule bases)."""
-    return stack_banks(banks)
-
-
 class Feasibility(nn.Module):
     """The analytical planner's feasibility checks on the learned planner's predictions (scriptable).
 
@@ -202,14 +196,14 @@ class ANFISPlanner(nn.Module):
         for name, t in (("input_lower", input_lower), ("input_upper", input_upper)):
             if tuple(t.shape) != (N_FINGERS, 3):
                 raise ValueError(f"expected {name} of shape (3, 3), got {tuple(t.shape)}")
-        self.pp = _stack_banks(pp_banks)
-        self.ik = _stack_banks([ik_bank])
+        self.pp = stack_banks(pp_banks)
+        self.ik = stack_banks([ik_bank])
         self.has_normals = normal_bank is not None
         if normal_bank is not None and (normal_bank.n_systems != 9 or normal_bank.n_inputs != 3):
             raise ValueError(f"expected a normal bank of 9 systems with 3 inputs, got "
                              f"S={normal_bank.n_systems}, D={normal_bank.n_inputs}")
         dt = self.pp.consequent.theta.dtype
-        self.normal = _stack_banks([normal_bank]) if normal_bank is not None else ANFIS(9, 3, 2, dtype=dt)
+        self.normal = stack_banks([normal_bank]) if normal_bank is not None else ANFIS(9, 3, 2, dtype=dt)
         # IK and N read the same next fingertips: one bank of 12 + 9 (+ 9) systems evaluates the joints
         # and the normals there (and the normals of a second set of fingertips: the export's input
         # normals) in one call; banks of two structures cannot be stacked and are called one by one
@@ -252,13 +246,9 @@ class ANFISPlanner(nn.Module):
             return 3 * rows[:, None] + coord
 
         eye = torch.eye(width, dtype=dt, device=dev)
-        origin = torch.zeros(width, width, dtype=dt, device=dev)  # x @ origin: each coordinate's frame origin
-        for f in range(N_FINGERS):
-            for c in range(3):
-                if self.pp_frame_code == 1:
-                    origin[c::3, 3 * f + c] = 1.0 / N_FINGERS
-                elif self.pp_frame_code == 2:
-                    origin[3 + c, 3 * f + c] = 1.0
+        # x @ origin: each coordinate's frame origin (frame_origin is linear: its image of the basis rows)
+        basis = eye.view(width, N_FINGERS, 3)  # row i: the fingertips of basis vector e_i
+        origin = frame_origin(basis, self.pp_frame_code).expand(-1, N_FINGERS, -1).reshape(width, width)
         rel = eye - origin  # x @ rel: the fingertips in the PP frame
         # system 9 k + j gives coordinate j of the next fingertips: plus x_j (residual) or the origin
         through = (eye if self.pp_residual else origin).repeat(1, len(PP_KEYS))  # (9, 6 * 9)
@@ -323,7 +313,7 @@ class ANFISPlanner(nn.Module):
         if self.has_normals:
             return self.normal_flat(x).view(b, 3, 3)
         p = x.view(b, 3, 3)
-        return p - p.mean(1, keepdim=True)
+        return p - frame_origin(p, 1)  # away from the fingertip centroid
 
     def _ik_normals(self, nxt: Tensor, x: Tensor) -> Tuple[Tensor, Tensor, Tensor]:
         """``nxt (B, 9), x (B, 9) -> (joints (B, F, J), unit normals (B, F, 3), unit normals at x
