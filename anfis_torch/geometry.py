@@ -2,7 +2,7 @@
 
 One implementation each of: rotations about the palm axes, roll-pitch-yaw
 matrices, the best-fit rotation of two point sets (Kabsch), the angle of a
-rotation about a given axis (its *twist*) and away from it (*swing*), and the
+rotation about a given axis or direction (its *twist*) and away from it (*swing*), and the
 inter-fingertip distances and area of a grasp triangle. All tensor-only.
 
 The angle about an axis ``a`` is the twist of the swing-twist decomposition
@@ -30,6 +30,7 @@ __all__ = [
     "skew",
     "swing_angle",
     "tip_distances",
+    "twist_about",
     "twist_angle",
 ]
 
@@ -88,8 +89,21 @@ def twist_angle(r: Tensor, axis: int) -> Tensor:
 
     The twist of the swing-twist decomposition (module docstring), in (-pi, pi].
     """
+    return _twist(_vee(r)[..., axis], r)
+
+
+def twist_about(r: Tensor, u: Tensor) -> Tensor:
+    """Signed angle (rad) of rotations about unit directions: r (..., 3, 3), u (..., 3) -> (...,).
+
+    :func:`twist_angle` about any direction (e.g. how far a fingertip spins about its contact normal).
+    """
+    return _twist((_vee(r) * u).sum(-1), r)
+
+
+def _twist(vee_u: Tensor, r: Tensor) -> Tensor:
+    """``2 atan2(u . vee(R - R^T), 1 + tr R)`` from its numerator ``vee_u`` (...,) and r (..., 3, 3)."""
     tr = r.diagonal(dim1=-2, dim2=-1).sum(-1)
-    return 2.0 * torch.atan2(_vee(r)[..., axis], 1.0 + tr)
+    return 2.0 * torch.atan2(vee_u, 1.0 + tr)
 
 
 def swing_angle(r: Tensor, axis: int) -> Tensor:

@@ -16,6 +16,7 @@ from anfis_torch.geometry import (
     rpy_matrix,
     swing_angle,
     tip_distances,
+    twist_about,
     twist_angle,
 )
 
@@ -68,6 +69,24 @@ def test_twist_ignores_a_small_tilt_to_first_order_and_swing_measures_it():
         assert math.degrees(twist_angle(r, 2).item()) == pytest.approx(axis_deg, abs=0.02)
         assert math.degrees(swing_angle(r, 2).item()) == pytest.approx(2.0, abs=1e-6)
     assert swing_angle(_rot(2, 50.0), 2).item() == pytest.approx(0.0, abs=1e-7)
+
+
+def test_twist_about_any_direction_is_the_axis_angle_formula():
+    """The quaternion twist about u against the axis-angle form 2 atan(tan(a/2) k.u), random rotations."""
+    g = torch.Generator().manual_seed(3)
+    k = torch.nn.functional.normalize(torch.randn(20, 3, generator=g, dtype=torch.float64), dim=-1)
+    a = torch.rand(20, generator=g, dtype=torch.float64) * 3.0 - 1.5  # rad
+    u = torch.nn.functional.normalize(torch.randn(20, 3, generator=g, dtype=torch.float64), dim=-1)
+    kx = torch.zeros(20, 3, 3, dtype=torch.float64)
+    kx[:, 0, 1], kx[:, 0, 2], kx[:, 1, 2] = -k[:, 2], k[:, 1], -k[:, 0]
+    kx = kx - kx.transpose(1, 2)  # skew(k)
+    r = torch.eye(3, dtype=torch.float64) + a.sin()[:, None, None] * kx + (1 - a.cos())[:, None, None] * kx @ kx
+    want = 2.0 * torch.atan(torch.tan(a / 2) * (k * u).sum(-1))
+    torch.testing.assert_close(twist_about(r, u), want, rtol=0, atol=1e-12)
+    # about a palm axis it is twist_angle (to rounding)
+    for axis in range(3):
+        e = torch.eye(3, dtype=torch.float64)[axis].expand(20, 3)
+        torch.testing.assert_close(twist_about(r, e), twist_angle(r, axis), rtol=0, atol=1e-15)
 
 
 def test_distances_and_area_of_a_right_triangle():

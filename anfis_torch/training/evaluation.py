@@ -19,7 +19,13 @@ planner's own trajectory from the same grasp, step by step while both run:
 * fingertip error: largest distance between the two planners' fingertips (mm);
 * joint-limit violations: learned joint values outside the URDF limits, over its whole run;
 * stop agreement: the learned planner stops within ``stop_tol_deg`` (1 deg) of the
-  analytical planner's stop (a run that reaches the largest rotation stops there).
+  analytical planner's stop (a run that reaches the largest rotation stops there);
+* contact spin, both planners: how far each fingertip turns about its contact normal
+  relative to the object, per step, as a share of the step (:func:`contact_spin`). A
+  contact that spins is sliding in torsion, and MuJoCo's elliptic cone then leaves it
+  less tangential friction: about Z the tripod pinches the object along Z and no
+  finger joint turns a tip about Z, so every contact spins by the whole step there
+  (docs/physics.md, "Why the object lags about Z").
 
 The object's own rotation is measured in the physics check (:mod:`.physics`).
 """
@@ -32,13 +38,13 @@ from typing import Dict, Optional, Sequence
 import torch
 from torch import Tensor
 
-from ..geometry import AXES, rotation_about_axis, tip_distances
+from ..geometry import AXES, axis_rotation, rotation_about_axis, tip_distances, twist_about
 from ..hand import AllegroHand
 from ..planning import ANFISPlanner, AnalyticalPlanner, StopReason
 from ..planning.contact import Objects
 
-__all__ = ["IK_NAMES", "NORMAL_NAMES", "PP_NAMES", "Run", "closed_loop", "one_step_errors", "rollout_analytical",
-           "rollout_learned", "tip_turn_per_step"]
+__all__ = ["IK_NAMES", "NORMAL_NAMES", "PP_NAMES", "Run", "closed_loop", "contact_spin", "one_step_errors",
+           "rollout_analytical", "rollout_learned", "tip_turn_per_step"]
 
 PP_NAMES = [f"f{f + 1}_{c}" for f in range(3) for c in "xyz"]
 IK_NAMES = [f"f{f + 1}_q{j + 1}" for f in range(3) for j in range(4)]
@@ -177,6 +183,38 @@ def rollout_analytical(analytical: AnalyticalPlanner, p0: Tensor, q0: Tensor, ob
     return Run(r.p, r.q, r.p, r.normal, r.n_steps, r.reason)
 
 
+@torch.no_grad()
+def contact_spin(hand: AllegroHand, run: Run, axis: int, sense: int, step_deg: float) -> Tensor:
+    """Each fingertip's spin about its contact normal relative to the object, per step (deg).
+
+    Step ``k -> k+1`` turns the object by ``sense * step_deg`` about palm axis ``axis`` and each
+    fingertip by the change of its tip frame, ``R_k+1 R_k^T`` (palm frame, FK of the run's joints);
+    the relative turn ``R_k+1 R_k^T R_obj^T`` has a twist about the normal ``n_k`` (the run's
+    contact normals: the object's for the analytical planner, the learned ones for ANFIS).
+    Zero where the tip turns with the object about the normal; ``-sense * step_deg`` times the
+    normal's component along the axis where the tip does not turn at all.
+
+    Returns:
+        (B, T, F) deg; steps past a run's stop are NaN.
+    """
+    b, t1 = run.joints.shape[:2]
+    _, rt = hand.tip_pose_f(run.joints.reshape(-1, 3, 4).double())
+    rt = rt.reshape(b, t1, 3, 3, 3)  # (B, T+1, F, 3, 3)
+    d_tip = rt[:, 1:] @ rt[:, :-1].transpose(-1, -2)  # (B, T, F, 3, 3)
+    angle = torch.tensor([sense * step_deg], dtype=torch.float64).deg2rad()
+    r_obj = axis_rotation(torch.tensor([axis]), angle)[0]  # (3, 3)
+    spin = torch.rad2deg(twist_about(d_tip @ r_obj.t(), run.normals[:, :-1].double()))  # (B, T, F)
+    alive = torch.arange(t1 - 1)[None] < run.n_steps[:, None]  # (B, T)
+    return torch.where(alive[..., None], spin, torch.full_like(spin, float("nan")))
+
+
+def _mean_spin_share(spins: Sequence[Tensor], step_deg: float) -> Optional[float]:
+    """Mean |spin| over every fingertip and step of ``spins`` ((B, T, F) each), over the step; None if none."""
+    v = torch.cat([s.reshape(-1) for s in spins])
+    v = v[~v.isnan()]
+    return float(v.abs().mean() / step_deg) if v.numel() else None
+
+
 def _pad(x: Tensor, t1: int) -> Tensor:
     """(B, T+1, ...) -> (B, t1, ...) repeating the last row."""
     if x.shape[1] >= t1:
@@ -226,7 +264,8 @@ def closed_loop(planner: ANFISPlanner, hand: AllegroHand, analytical: Analytical
 
     Returns:
         ``({"X": {"anfis": metrics, "analytical": metrics}, ...}, {"X+": {"anfis": Run, "analytical": Run}, ...})``
-        with the metrics aggregated over grasps and senses (module docstring).
+        with the metrics aggregated over grasps and senses (module docstring); ``contact_spin_share``:
+        the mean |:func:`contact_spin`| over the step, every fingertip and step of both senses.
     """
     results: Dict[str, dict] = {}
     runs: Dict[str, Dict[str, Run]] = {}
@@ -234,11 +273,14 @@ def closed_loop(planner: ANFISPlanner, hand: AllegroHand, analytical: Analytical
         name = AXES[axis]
         n = int(round(float(max_angle_deg[axis]) / step_deg))
         rows = []
+        spins: Dict[str, list] = {"anfis": [], "analytical": []}
         for sense in senses:
             ref = rollout_analytical(analytical, p0, q0, objects, axis, sense, n)
             learned = rollout_learned(planner, hand, p0, axis, sense, n)
             rows.append(_compare(learned, ref, p0, axis, hand, step_deg, stop_tol_deg))
             runs[f"{name}{'+' if sense > 0 else '-'}"] = {"anfis": learned, "analytical": ref}
+            spins["anfis"].append(contact_spin(hand, learned, axis, sense, step_deg))
+            spins["analytical"].append(contact_spin(hand, ref, axis, sense, step_deg))
         agree = [a for r in rows for a in r["stop_agree"]]
         stops_l = [x for r in rows for x in r["stop_deg"]]
         stops_r = [x for r in rows for x in r["reference_stop_deg"]]
@@ -252,8 +294,10 @@ def closed_loop(planner: ANFISPlanner, hand: AllegroHand, analytical: Analytical
                 "limit_violations": sum(r["limit_violations"] for r in rows),
                 "stop_agreement": sum(agree) / len(agree),
                 "runs": len(agree),
+                "contact_spin_share": _mean_spin_share(spins["anfis"], step_deg),
             },
-            "analytical": {"reached_deg": sum(stops_r) / len(stops_r)},
+            "analytical": {"reached_deg": sum(stops_r) / len(stops_r),
+                           "contact_spin_share": _mean_spin_share(spins["analytical"], step_deg)},
             "per_run": [
                 {"sense": int(sense), "sequence_index": i, "stop_deg": r["stop_deg"][i],
                  "reference_stop_deg": r["reference_stop_deg"][i], "stop_reason": r["stop_reason"][i],

@@ -64,6 +64,14 @@ def write_report_md(report: dict, path: Path) -> None:
               "fingertips (FK of its joints) with the analytical planner's at the same step, while both run; "
               "a stop agrees within 1 deg.", "",
               "Figures: `figures/` (`stop_agreement.png`). Planner: `planner.pt` (TorchScript).", ""]
+    spins = {axis: (m["analytical"].get("contact_spin_share"), m["anfis"].get("contact_spin_share"))
+             for axis, m in report["closed_loop"].items()}
+    if any(v is not None for pair in spins.values() for v in pair):
+        lines += ["How far the fingertips spin about their contact normals relative to the object, per step, "
+                  "as a share of the 0.5° step (mean over fingertips and steps; analytical / learned). A "
+                  "spinning contact slides in torsion and keeps less tangential friction (docs/physics.md, "
+                  "\"Why the object lags about Z\"): " + "; ".join(
+                      f"{axis} {_cell(a)} / {_cell(b)}" for axis, (a, b) in spins.items()) + ".", ""]
     cal = report.get("stop_calibration")
     if cal and cal.get("runs"):
         lines += [f"The learned planner's stop thresholds were chosen on {cal['runs']} runs of the validation "
