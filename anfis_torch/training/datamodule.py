@@ -42,7 +42,7 @@ from ..hand import AllegroHand, IKSettings
 from ..geometry import AXES
 from ..planning import pp_origin
 
-__all__ = ["RotationDataModule", "bank_name", "BANK_NAMES", "PP_BANKS", "cached_dataset", "bank_arrays",
+__all__ = ["RotationDataModule", "bank_name", "BANK_NAMES", "PP_BANKS", "cached_dataset", "dataset_cache_path", "bank_arrays",
            "bank_descriptions"]
 
 log = logging.getLogger(__name__)
@@ -60,6 +60,17 @@ _PP_FINGER = np.arange(9) // 3
 _IK_FINGER = np.arange(12) // 4
 
 
+def dataset_cache_path(cache_dir: Path, seed: int, sequences_per_axis: int = 5, clean: str = DEFAULT_CLEANING) -> Path:
+    """Where :func:`cached_dataset` keeps the data set of these settings (a digest of them names the file)."""
+    if clean not in CLEANING:
+        raise ValueError(f"expected clean one of {CLEANING}, got {clean!r}")
+    settings = GeneratorSettings(sequences_per_axis=sequences_per_axis)
+    key = json.dumps({"settings": settings.to_dict(), "seed": seed, "clean": clean}, sort_keys=True,
+                     default=str)
+    digest = hashlib.sha256(key.encode()).hexdigest()[:12]
+    return Path(cache_dir) / f"allegro_rotations_{digest}.npz"
+
+
 def cached_dataset(cache_dir: Path, seed: int, sequences_per_axis: int = 5,
                    clean: str = DEFAULT_CLEANING, progress: bool = False) -> Tuple[Dataset, Path]:
     """The generated data set for these settings, from the cache or made (and cached) now.
@@ -69,13 +80,8 @@ def cached_dataset(cache_dir: Path, seed: int, sequences_per_axis: int = 5,
     checksum, values that fail :meth:`Dataset.validate`) is made again, with a
     warning naming the reason.
     """
-    if clean not in CLEANING:
-        raise ValueError(f"expected clean one of {CLEANING}, got {clean!r}")
+    path = dataset_cache_path(cache_dir, seed, sequences_per_axis, clean)
     settings = GeneratorSettings(sequences_per_axis=sequences_per_axis)
-    key = json.dumps({"settings": settings.to_dict(), "seed": seed, "clean": clean}, sort_keys=True,
-                     default=str)
-    digest = hashlib.sha256(key.encode()).hexdigest()[:12]
-    path = Path(cache_dir) / f"allegro_rotations_{digest}.npz"
     if path.exists():
         try:
             return Dataset.load(path, require_checksum=True), path

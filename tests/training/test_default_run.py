@@ -18,9 +18,20 @@ REPO = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(scope="module")
-def default_run(tmp_path_factory):
-    """(run dir, report, combined stdout+stderr) of ``python train.py`` (defaults, own data cache)."""
+def default_run(tmp_path_factory, default_dataset):
+    """(run dir, report, combined stdout+stderr) of ``python train.py`` (defaults, own data cache).
+
+    The cache holds the session's default data set (``default_dataset``, the same generator, seed
+    and settings, under the file name ``train.py`` looks for), so the run does not generate it a
+    second time; the smoke run (``smoke_run``) and the data tests cover generating through the
+    data module.
+    """
+    from anfis_torch.training.datamodule import dataset_cache_path
+
     root = tmp_path_factory.mktemp("default")
+    cache = dataset_cache_path(root / "cache", seed=0)
+    cache.parent.mkdir(parents=True)
+    default_dataset.save(cache)
     env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""),
                ANFIS_DATA_CACHE=str(root / "cache"))
     p = subprocess.run([sys.executable, "train.py", f"hydra.run.dir={root / 'out'}"], cwd=REPO, env=env,
@@ -45,6 +56,10 @@ def test_default_run_meets_the_goals(default_run):
         assert m["limit_violations"] == 0, (axis, m)
         assert all(r["stop_deg"] <= top for r in loop["per_run"])
         assert m["reached_deg"] >= 0.5 * loop["analytical"]["reached_deg"], (axis, m)  # no early give-up
+    # the tripod pinches the box along Z: turning about Z, every contact spins by about the whole
+    # step relative to the object (docs/physics.md "Why the object lags about Z"); about X and Y little
+    spin = {a: report["closed_loop"][a]["analytical"]["contact_spin_share"] for a in "XYZ"}
+    assert spin["Z"] > 0.8 and spin["X"] < 0.5 and spin["Y"] < 0.5, spin
     # the physics check turned the held-out box with both planners from every grasp, none dropped,
     # each by at least 0.6 of the angle its planner commanded
     ph = report["physics"]
