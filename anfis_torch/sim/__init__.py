@@ -12,7 +12,7 @@ Shapes: F fingers (f1 index, f2 thumb, f3 middle), J joints per finger, T steps.
 
 from .evaluation import AXIS_NAMES, PlannedRotation, dataset_object, run_plans, summarize
 from .grasp import SettledGrasp, StartGrasp, contact_normals, hand_q16, settle, squeeze_joints
-from .measure import SlipMeter, finger_contacts, twist_swing_deg
+from .measure import SlipMeter, finger_contacts, link_contacts, twist_swing_deg
 from .rollout import PhysicsRollout, RotationResult
 from .scene import HandObjectScene
 from .settings import (
@@ -43,6 +43,7 @@ __all__ = [
     "contact_normals",
     "dataset_object",
     "finger_contacts",
+    "link_contacts",
     "gravity_vector",
     "hand_q16",
     "run_plans",

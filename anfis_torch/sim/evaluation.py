@@ -28,7 +28,8 @@ from .settings import ContactSettings
 __all__ = ["AXIS_NAMES", "PlannedRotation", "dataset_object", "run_plans", "summarize"]
 
 AXIS_NAMES: tuple[str, ...] = ("X", "Y", "Z")
-_MEAN_KEYS = ("commanded_deg", "object_deg", "off_axis_deg", "translation_mm", "slip_mm", "contact_lost_steps")
+_MEAN_KEYS = ("commanded_deg", "object_deg", "off_axis_deg", "translation_mm", "slip_mm", "contact_lost_steps",
+              "link_contact_steps")
 
 
 @dataclass(frozen=True)
@@ -99,7 +100,9 @@ def summarize(plans: Iterable[PlannedRotation], results: Iterable[RotationResult
     ``dropped`` counts the grasps that dropped the object; ``ratio`` is the object's rotation over
     the commanded one summed over the grasps (each grasp weighs by its commanded angle, so a
     grasp the planner stopped after a degree does not swing it; ``None`` if none moved), and
-    ``ratio_min`` the smallest grasp ratio among the grasps commanded 5 deg or more.
+    ``ratio_min`` the smallest grasp ratio among the grasps commanded 5 deg or more;
+    ``link_contact_grasps`` counts the grasps in which a finger link other than a fingertip touched
+    the object (``link_contact_steps``: the 0.5 deg steps it did, per grasp and as a mean).
     """
     groups: dict[tuple[int, str], list[dict]] = defaultdict(list)
     for p, r in zip(plans, results):
@@ -121,6 +124,7 @@ def summarize(plans: Iterable[PlannedRotation], results: Iterable[RotationResult
         big = [r["object_deg"] / r["commanded_deg"] for r in signed if r["commanded_deg"] >= 5.0]
         agg["ratio_min"] = _json_number(float(min(big))) if big else None
         agg["dropped"] = int(sum(r["dropped"] for r in rows))
+        agg["link_contact_grasps"] = int(sum(r["link_contact_steps"] > 0 for r in rows))
         agg["grasps"] = len(rows)
         agg["per_grasp"] = [{k: (_json_number(v) if isinstance(v, float) else v) for k, v in r.items()} for r in rows]
         out.setdefault(AXIS_NAMES[axis], {})[planner] = agg

@@ -5,6 +5,9 @@
   swing off it (:mod:`anfis_torch.geometry`).
 * A fingertip touches the object when MuJoCo has an active contact between the
   object and a geom of that finger.
+* A finger's *link* touches the object when a geom of that finger other than its
+  fingertip capsule does (a phalanx pressing on the object: a contact neither
+  planner models).
 * Slip of a finger: the time integral of the tangential relative velocity of the
   two materials at its contact points, ``int |(I - n n^T)(v_obj(c) - v_finger(c))| dt``
   (mean over the finger's contact points at each step).  Rolling moves the
@@ -24,7 +27,7 @@ import torch
 from ..geometry import swing_angle, twist_angle
 from ..hand import FINGERS
 
-__all__ = ["SlipMeter", "finger_contacts", "finger_of_geom", "quat_matrix", "twist_swing_deg"]
+__all__ = ["SlipMeter", "finger_contacts", "finger_of_geom", "link_contacts", "quat_matrix", "twist_swing_deg"]
 
 _NF = len(FINGERS)
 
@@ -88,6 +91,18 @@ def finger_contacts(scene) -> np.ndarray:
     return out
 
 
+def link_contacts(scene) -> np.ndarray:
+    """(F,) bool: a geom of the finger other than its fingertip capsule touches the object (at the
+    scene's last forward pass)."""
+    out = np.zeros(_NF, dtype=bool)
+    if scene.data.ncon:
+        _, finger, (con, keep) = _active_finger_contacts(scene.data, finger_of_geom(scene))
+        tips = np.asarray(scene.index.tip_geom)
+        not_tip = ~np.isin(con.geom[keep], tips[tips >= 0]).any(1)  # (K,) neither geom a fingertip
+        out[finger[not_tip]] = True
+    return out
+
+
 class SlipMeter:
     """Integrates each finger's tangential relative velocity at its object contacts (m).
 
@@ -103,6 +118,9 @@ class SlipMeter:
     def __init__(self, scene) -> None:
         self.scene = scene
         self.finger_of_geom = finger_of_geom(scene).tolist()
+        tips = {int(g) for g in np.asarray(scene.index.tip_geom) if g >= 0}
+        self.is_tip_geom = [g in tips for g in range(len(self.finger_of_geom))]
+        self.link_touching = [False] * _NF  # the last step's link contacts (F,)
         self.dt = float(scene.model.opt.timestep)
         self.elliptic = scene.model.opt.cone == 1  # fixed for the meter's life: one rollout
         self._slip = [0.0] * _NF
@@ -116,9 +134,11 @@ class SlipMeter:
         self._slip = [0.0] * _NF
 
     def step(self) -> list[bool]:
-        """Add this step's slip; returns the F contact flags of the step."""
+        """Add this step's slip; returns the F contact flags of the step (any geom of the finger;
+        :attr:`link_touching` holds those of its links other than the fingertip)."""
         d = self.scene.data
         touching = [False] * _NF
+        link = self.link_touching = [False] * _NF
         n = d.ncon
         if n == 0:
             return touching
@@ -131,9 +151,12 @@ class SlipMeter:
         for i in range(n):
             a = adr[i]
             g1, g2 = geom[i]
-            f = fog[g1] if fog[g1] >= 0 else fog[g2]  # the finger's index; the object's entry is -1
+            g = g1 if fog[g1] >= 0 else g2  # the finger's geom; the object's entry is -1
+            f = fog[g]
             if a < 0 or f < 0:
                 continue
+            if not self.is_tip_geom[g]:
+                link[f] = True
             if mu is None:  # elliptic: rows normal, t1, t2, ...
                 v1, v2 = ev[a + 1], ev[a + 2]
             else:  # pyramidal: rows (n + mu1 t1, n - mu1 t1, n + mu2 t2, n - mu2 t2, ...)

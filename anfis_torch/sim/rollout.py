@@ -46,7 +46,7 @@ from ..geometry import axis_rotation
 from ..grip import GripRegulator, squeeze_direction
 from ..hand import FINGERS, AllegroHand
 from .grasp import SettledGrasp, StartGrasp, settle, squeeze_joints
-from .measure import SlipMeter, twist_swing_deg
+from .measure import SlipMeter, link_contacts, twist_swing_deg
 from .scene import HandObjectScene
 from .settings import ContactSettings, PhysicsSettings
 
@@ -63,6 +63,8 @@ class RotationResult:
             (``steps_run + 1`` rows, row 0 the settled grasp).
         object_deg, off_axis_deg, translation_mm: (S+1,) measures at each step's end.
         contacts: (S+1, F) bool fingertip touches the object.
+        link_contacts: (S+1, F) bool a link of the finger other than its fingertip touched the object
+            during the step (any physics step of it; row 0 the settled grasp); None: not measured.
         slip_mm: (F,) total slip per finger.
         dropped: bool; steps_run: commanded steps simulated (fewer than T after a drop).
         settled: the settled grasp it started from.
@@ -80,6 +82,7 @@ class RotationResult:
     steps_run: int
     settled: SettledGrasp
     contact: ContactSettings = field(default_factory=ContactSettings)
+    link_contacts: np.ndarray | None = None
 
     def metrics(self) -> dict:
         """The report's numbers at the end of the rotation (JSON-ready)."""
@@ -95,6 +98,7 @@ class RotationResult:
             "slip_mm": float(self.slip_mm.max()),
             "slip_mm_per_finger": {f: float(v) for f, v in zip(FINGERS, self.slip_mm)},
             "contact_lost_steps": int((~self.contacts[1:]).any(-1).sum()),
+            "link_contact_steps": 0 if self.link_contacts is None else int(self.link_contacts[1:].any(-1).sum()),
             "dropped": bool(self.dropped),
             "steps": s,
             "steps_commanded": int(len(self.commanded_deg) - 1),
@@ -251,19 +255,23 @@ class PhysicsRollout:
         quats = [settled.quat]
         centres = [settled.centre]
         contacts = [settled.contacts]
+        links = [link_contacts(sc)]  # the settled grasp's (settle and restore end with a forward pass)
         dropped = False
         steps = 0
         frac = np.arange(1, n_sub + 1) / n_sub  # (n_sub,)
         for k in range(1, t_len + 1):
             touching = [False] * len(FINGERS)
+            link = np.zeros(len(FINGERS), dtype=bool)
             for i in range(n_sub):
                 d.ctrl[:] = control(k - 1, k, float(frac[i]), i)
                 mujoco.mj_step(m, d)
                 touching = meter.step()
+                link |= meter.link_touching
             centre, quat = sc.object_pose()
             quats.append(quat)
             centres.append(centre)
             contacts.append(np.asarray(touching))
+            links.append(link)
             steps = k
             mujoco.mj_kinematics(m, d)
             drift = np.linalg.norm((centre - sc.fingertips().mean(0)) - rel0)
@@ -277,6 +285,7 @@ class PhysicsRollout:
                 d.ctrl[:] = control(steps, steps, 0.0, i)
                 mujoco.mj_step(m, d)
                 touching = meter.step()
+                links[-1] = links[-1] | meter.link_touching
             centres[-1], quats[-1] = sc.object_pose()
             contacts[-1] = np.asarray(touching)
             mujoco.mj_kinematics(m, d)
@@ -289,6 +298,6 @@ class PhysicsRollout:
         return RotationResult(
             axis=axis, commanded_deg=cmd, object_deg=twist, off_axis_deg=swing, translation_mm=trans,
             contacts=contacts_a, slip_mm=meter.slip * 1e3, dropped=dropped, steps_run=steps, settled=settled,
-            contact=sc.contact,
+            contact=sc.contact, link_contacts=np.asarray(links),
         )  # fmt: skip
 

@@ -111,8 +111,9 @@ def physics_md(ph: dict) -> list[str]:
     """The ``physics`` block as markdown: one row per axis and planner, then one per grasp."""
     st = ph["settings"]
     c = st["contact"]
-    head = ("| commanded ° | object ° | ratio | off-axis ° | translation mm | slip mm | contact lost steps | dropped |",
-            "|---|---|---|---|---|---|---|---|")
+    head = ("| commanded ° | object ° | ratio | off-axis ° | translation mm | slip mm | contact lost steps | "
+            "link contact steps | dropped |",
+            "|---|---|---|---|---|---|---|---|---|")
     lines = [
         f"## Physics: the held-out {ph['object']} in MuJoCo",
         "",
@@ -135,7 +136,9 @@ def physics_md(ph: dict) -> list[str]:
             lines.append(
                 f"| {axis} | {name} | {_cell(m['commanded_deg'], '{:.1f}')} | {_cell(m['object_deg'])} | "
                 f"{_cell(m['ratio'])} | {_cell(m['off_axis_deg'])} | {_cell(m['translation_mm'])} | "
-                f"{_cell(m['slip_mm'])} | {_cell(m['contact_lost_steps'], '{:.1f}')} | {m['dropped']}/{m['grasps']} |"
+                f"{_cell(m['slip_mm'])} | {_cell(m['contact_lost_steps'], '{:.1f}')} | "
+                f"{_cell(m.get('link_contact_steps'), '{:.1f}')} ({m.get('link_contact_grasps', 0)}) | "
+                f"{m['dropped']}/{m['grasps']} |"
             )
     lines += ["", "Means over the start grasps (dropped: how many of them); the ratio is the summed object "
               "rotation over the summed commanded one. Object rotation: the twist about "
@@ -143,7 +146,9 @@ def physics_md(ph: dict) -> list[str]:
               "off-axis: the rest of that rotation; translation: distance of the object centre from where "
               "the commanded rotation about the settled fingertip centroid puts it; slip: the largest "
               "finger's integrated tangential relative velocity at its contacts (rolling is not slip); "
-              "contact lost steps: 0.5° steps that ended with a fingertip off the object.", "",
+              "contact lost steps: 0.5° steps that ended with a fingertip off the object; link contact steps: "
+              "0.5° steps in which a finger's other link (a phalanx) touched the object, a contact neither "
+              "planner models (in brackets: how many grasps had one).", "",
               "Per grasp:", "", "| axis | planner | sequence " + head[0], "|---|---|---" + head[1]]
     for axis in ("X", "Y", "Z"):
         for name, m in ph.get(axis, {}).items():
@@ -152,7 +157,7 @@ def physics_md(ph: dict) -> list[str]:
                     f"| {axis} | {name} | {g['sequence']} | {_cell(g['commanded_deg'], '{:.1f}')} | "
                     f"{_cell(g['object_deg'])} | {_cell(g['ratio'])} | {_cell(g['off_axis_deg'])} | "
                     f"{_cell(g['translation_mm'])} | {_cell(g['slip_mm'])} | {g['contact_lost_steps']} | "
-                    f"{'yes' if g['dropped'] else 'no'} |"
+                    f"{g.get('link_contact_steps', 0)} | {'yes' if g['dropped'] else 'no'} |"
                 )
     lines += ["", "Figure: `figures/physics_rotation.png`.", ""]
     return lines

@@ -111,3 +111,26 @@ def test_slip_meter_equals_the_relative_velocity_at_the_contacts(dataset, hand, 
             total += float(want.sum())
     assert total > 1e-3  # it did slide
     assert worst < 1e-6 * max(1.0, total), worst
+
+
+def test_link_contacts_tell_a_phalanx_from_the_fingertip():
+    """A 4 mm sphere placed in the index's middle phalanx touches that finger through a link; placed in
+    the middle finger's fingertip capsule, through the fingertip only; far away, nothing."""
+    from anfis_torch.data.objects import ObjectSpec
+    from anfis_torch.sim import HandObjectScene, finger_contacts, link_contacts
+
+    scene = HandObjectScene(ObjectSpec("bead", "sphere", (0.004,), (0.1, 0.0, 0.05)))
+    m, d = scene.model, scene.data
+    q16 = np.full(16, 0.3)
+    scene.reset(q16, np.zeros(3) + 1.0, np.eye(3))  # out of reach
+    mujoco.mj_forward(m, d)
+    assert not finger_contacts(scene).any() and not link_contacts(scene).any()
+    phalanx = next(g for g in range(m.ngeom) if m.geom_bodyid[g] == mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY,
+                                                                                       "link_2.0"))
+    for where, finger_touch, link_touch in (
+            (d.geom_xpos[phalanx].copy(), [True, False, False], [True, False, False]),
+            (d.geom_xpos[scene.index.tip_geom[2]].copy(), [False, False, True], [False, False, False])):
+        scene.reset(q16, where, np.eye(3))
+        mujoco.mj_forward(m, d)
+        assert finger_contacts(scene).tolist() == finger_touch
+        assert link_contacts(scene).tolist() == link_touch

@@ -10,14 +10,16 @@ def test_report_has_physics_per_axis_and_planner(smoke_run):
     ph = on_disk["physics"]
     assert ph["object"] == on_disk["split"]["test_object"]
     keys = {"commanded_deg", "object_deg", "ratio", "off_axis_deg", "translation_mm", "slip_mm",
-            "contact_lost_steps", "dropped", "grasps", "per_grasp"}
+            "contact_lost_steps", "link_contact_steps", "link_contact_grasps", "dropped", "grasps", "per_grasp"}
     for axis in "XYZ":
         assert set(ph[axis]) == {"anfis", "analytical"}
         for planner, m in ph[axis].items():
             assert keys <= set(m), (axis, planner)
             assert m["grasps"] == len(m["per_grasp"]) >= 1
+            assert m["link_contact_grasps"] == sum(g["link_contact_steps"] > 0 for g in m["per_grasp"])
             for g in m["per_grasp"]:
                 assert isinstance(g["sequence"], int) and isinstance(g["dropped"], bool)
+                assert 0 <= g["link_contact_steps"] <= g["steps"]
                 assert g["commanded_deg"] <= 2.0 + 1e-9  # the smoke run's maximum
                 for k in ("object_deg", "off_axis_deg", "translation_mm", "slip_mm"):
                     assert isinstance(g[k], float) and math.isfinite(g[k])
