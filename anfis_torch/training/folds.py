@@ -55,6 +55,8 @@ def summarize_folds(reports: Sequence[dict]) -> tuple[dict, str]:
                 "rotation_error_deg": cl["rotation_error_deg"], "grasp_distortion_mm": cl["grasp_distortion_mm"],
                 "limit_violations": cl["limit_violations"],
                 "reached_deg": cl["reached_deg"], "reference_reached_deg": rep["closed_loop"][axis]["analytical"]["reached_deg"],
+                "analytical_contact_spin": rep["closed_loop"][axis]["analytical"].get("contact_spin_share"),
+                "anfis_contact_spin": cl.get("contact_spin_share"),
             }
             turn = rep.get("tip_turn", {}).get(axis)
             if turn is not None:  # fingertip turn per 0.5 deg object step: this object's, the others', learned
@@ -68,6 +70,7 @@ def summarize_folds(reports: Sequence[dict]) -> tuple[dict, str]:
                 row[f"{planner}_ratio"] = m["ratio"]
                 row[f"{planner}_off_axis_deg"] = m["off_axis_deg"]
                 row[f"{planner}_dropped"] = m["dropped"]
+                row[f"{planner}_link_contact_grasps"] = m.get("link_contact_grasps")
                 for mu, block in ph.get("sliding_sweep", {}).items():
                     mm = block.get(axis, {}).get(planner)
                     if mm is not None:
@@ -130,14 +133,21 @@ def _markdown(rows: list[dict], goals: dict) -> str:
                          f"{_f(rel)} |")
     mus = sorted({k.split("_mu")[1] for r in rows for k in r if "_ratio_mu" in k})
     head = "| held out | axis | analytical ratio | ANFIS ratio | " + "".join(
-        f"analytical / ANFIS at μ {mu} | " for mu in mus) + "dropped (analytical / ANFIS) | off-axis ° (analytical / ANFIS) |"
-    lines += ["", "## Physics: the held-out object's rotation over the commanded one (MuJoCo)", "", head,
-              "|" + "---|" * (6 + len(mus))]
+        f"analytical / ANFIS at μ {mu} | " for mu in mus) + ("dropped (analytical / ANFIS) | off-axis ° (analytical / "
+                                                             "ANFIS) | contact spin | link contact grasps |")
+    lines += ["", "## Physics: the held-out object's rotation over the commanded one (MuJoCo)", "",
+              "Contact spin: how far each fingertip spins about its contact normal relative to the object, as a "
+              "share of the step (kinematic closed loop; docs/physics.md \"Why the object lags about Z\"); link "
+              "contact grasps: runs in which a phalanx other than a fingertip touched the object (analytical / "
+              "ANFIS).", "", head, "|" + "---|" * (8 + len(mus))]
     for r in rows:
         extra = "".join(f"{_f(r.get(f'analytical_ratio_mu{mu}'))} / {_f(r.get(f'anfis_ratio_mu{mu}'))} | " for mu in mus)
+        links = "–" if r.get("analytical_link_contact_grasps") is None else (
+            f"{r['analytical_link_contact_grasps']} / {r.get('anfis_link_contact_grasps', '–')}")
         lines.append(f"| {r['object']} | {r['axis']} | {_f(r.get('analytical_ratio'))} | {_f(r.get('anfis_ratio'))} | "
                      f"{extra}{r.get('analytical_dropped', '–')} / {r.get('anfis_dropped', '–')} | "
-                     f"{_f(r.get('analytical_off_axis_deg'), '{:.1f}')} / {_f(r.get('anfis_off_axis_deg'), '{:.1f}')} |")
+                     f"{_f(r.get('analytical_off_axis_deg'), '{:.1f}')} / {_f(r.get('anfis_off_axis_deg'), '{:.1f}')} | "
+                     f"{_f(r.get('analytical_contact_spin'))} / {_f(r.get('anfis_contact_spin'))} | {links} |")
     if goals:
         lines += ["", "## Goals (issue 11) over the folds", ""]
         for planner in ("analytical", "anfis"):

@@ -34,6 +34,14 @@ def test_goals_are_counted_over_the_folds(tmp_path):
     assert g["anfis"]["dropped"] == 3 and g["analytical"]["ratio_0.9_1.1_pairs"] == 6
     assert g["anfis"]["friction"]["0.7"]["ratio_0.8_1.25_pairs"] == 0
     assert "| egg | Z |" in md and "stop agreement 50 %" in md
+    assert "| – / – | – |" in md  # reports without contact spin and link contacts (older runs)
+    rep = json.loads(json.dumps(reports[0]))
+    rep["closed_loop"]["Z"] = dict(rep["closed_loop"]["Z"], analytical={"reached_deg": 10.0, "contact_spin_share": 0.97},
+                                   anfis=dict(rep["closed_loop"]["Z"]["anfis"], contact_spin_share=0.93))
+    rep["physics"]["Z"] = {"anfis": dict(rep["physics"]["Z"]["anfis"], link_contact_grasps=2),
+                           "analytical": dict(rep["physics"]["Z"]["analytical"], link_contact_grasps=1)}
+    md_z = [ln for ln in summarize_folds([rep])[1].splitlines() if ln.startswith("| sphere | Z | 1.00 |")]
+    assert len(md_z) == 1 and md_z[0].endswith("| 0.97 / 0.93 | 1 / 2 |"), md_z
     merged = merged_stops(reports)
     assert len(merged["X"]["per_run"]) == 6 and merged["X"]["anfis"]["stop_agreement"] == pytest.approx(3 / 6)
     # the command rebuilds the summary and the figure of a sweep directory
