@@ -6,7 +6,8 @@ and 1.0 ms for the analytical planner.  This script times, in one run:
 * the ANFIS planner in eager PyTorch: ``forward`` (PP and IK) and ``plan`` (the
   step, the contact normals and the analytical planner's feasibility checks on
   it, what the deploy loop calls every cycle),
-* the same two as the exported TorchScript file (scripted and frozen),
+* the same two as the exported TorchScript file (scripted and frozen), for a forward step and a
+  backward one (the inverse of the forward bank: three more PP bank calls),
 * the same planner as ``planner.pt2`` (``torch.export``), whose one entry point
   is the ``plan`` step (with the range check and the input's normals): the
   exported program as ``torch.export.load(...).module()`` runs it, and (unless
@@ -123,7 +124,7 @@ def main() -> None:
     print(f"TorchScript file of this code: max |difference| to the run's file {path} "
           f"{max(float((x - y).abs().max()) for x, y in zip(a[:3], b[:3])):.1e}, same reason: {bool(torch.equal(a[3], b[3]))}")
 
-    bank = torch.tensor(pp_key(axis, sense))
+    bank, back = torch.tensor(pp_key(axis, sense)), torch.tensor(pp_key(axis, -sense))
     pt2 = {}
     export_planner_pt2(eager, tmp / "planner.pt2")
     pt2["ANFIS .pt2 program"] = load_planner(tmp / "planner.pt2").module
@@ -148,20 +149,24 @@ def main() -> None:
             ("ANFIS TorchScript", timeit(lambda: scripted(p, axis, sense), args.iters),
              timeit(lambda: scripted.plan(p, axis, sense), args.iters)),
             *[(name, None, timeit(lambda mod=mod: mod(p, bank), args.iters)) for name, mod in pt2.items()],
+            # a backward step inverts the forward bank (ANFISPlanner backward="inverse"): three more PP calls
+            ("TorchScript, backward", timeit(lambda: scripted(p, axis, -sense), args.iters),
+             timeit(lambda: scripted.plan(p, axis, -sense), args.iters)),
+            *[(f"{name}, backward", None, timeit(lambda mod=mod: mod(p, back), args.iters)) for name, mod in pt2.items()],
         ]
         ana = timeit(lambda: analytical.step(p, q, axis, sense, area0=area0, objects=objects), args.iters // 3)
     load = os.getloadavg()
     print(f"one planner iteration, batch 1, 1 thread, subnormals flushed to zero, torch {torch.__version__}, load {load[0]:.1f} / {load[1]:.1f} "
           f"(1 / 5 min) on {os.cpu_count()} cores (paper: ANFIS 4.8 ms, analytical 1.0 ms)")
-    print(f"{'planner':<24}{'forward us':>11}{'plan us':>9}{'p90 us':>8}{'mean us':>9}{'CPU us':>8}{'vs analytical':>15}")
+    print(f"{'planner':<34}{'forward us':>11}{'plan us':>9}{'p90 us':>8}{'mean us':>9}{'CPU us':>8}{'vs analytical':>15}")
     med_ana = statistics.median(ana.wall)
     for name, fwd, plan in rows:
         f_txt = f"{statistics.median(fwd.wall):>11.1f}" if fwd is not None else f"{'-':>11}"
         med = statistics.median(plan.wall)
         p90 = sorted(plan.wall)[int(0.9 * len(plan.wall))]
-        print(f"{name:<24}{f_txt}{med:>9.1f}{p90:>8.1f}{statistics.mean(plan.wall):>9.1f}{plan.cpu:>8.1f}"
+        print(f"{name:<34}{f_txt}{med:>9.1f}{p90:>8.1f}{statistics.mean(plan.wall):>9.1f}{plan.cpu:>8.1f}"
               f"{med / med_ana:>14.2f}x")
-    print(f"{'analytical torch step':<24}{'-':>11}{med_ana:>9.1f}{sorted(ana.wall)[int(0.9 * len(ana.wall))]:>8.1f}"
+    print(f"{'analytical torch step':<34}{'-':>11}{med_ana:>9.1f}{sorted(ana.wall)[int(0.9 * len(ana.wall))]:>8.1f}"
           f"{statistics.mean(ana.wall):>9.1f}{ana.cpu:>8.1f}{1.0:>14.2f}x")
     print("plan: the step and the analytical planner's checks on it (what deploy calls); forward, plan, p90: wall "
           "time per call (median; forward: PP and IK only); mean: mean wall time; CPU: process time per call (mean)")

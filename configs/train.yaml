@@ -14,6 +14,9 @@ defaults:
 
 seed: 0
 threads: 1
+# the learned planner's backward steps: inverse (of the axis's forward PP bank: a step forward and one
+# back return to the same fingertips, so out-and-back cycles do not drift) | bank (the backward PP bank)
+pp_backward: inverse
 # planner.pt2 as an AOTInductor package (compiled C++: the fastest step, about 6x planner.pt's; about 40 s
 # more per run on 2 cores) instead of the torch.export program
 export_aoti: false

@@ -25,6 +25,16 @@ same call, so every entry point gives the same joints to the last bit.  The
 checks run as few tensor ops (:func:`~.analytical.check_state` compares all
 per-finger bounds at once; the friction check takes the meeting point from the
 same eigendecomposition as the principal direction).
+Backward steps (``backward="inverse"``, the default) invert the forward bank of the axis
+instead of reading the backward bank: the step from ``x`` is the ``y`` with
+``PP+(y) = x``, by fixed-point steps ``y <- y + (x - PP+(y))`` from ``2 x - PP+(x)`` (each
+step shrinks the error by the forward step's Jacobian, ``|d PP+ / d p - I|``, measured about
+0.05 on a default run's banks; :data:`INVERSE_ITERATIONS` = 3 of them leave under a
+nanometre, 2 left 12 nm).  A forward step
+and the backward step after it then return to the same fingertips, so out-and-back cycles
+do not walk the grasp away (with the two banks the fingertips drifted 1-5 mm over five
+10 deg cycles on the held-out objects, ``docs/folds.md``); the backward bank still gives
+``backward="bank"``.
 ``tests/training/test_planner_step.py`` holds the step to the values it gave
 before (golden cases) and the checks to a naive restatement;
 ``tests/training/test_flat_bank.py`` holds the inference form to the banks.
@@ -43,7 +53,11 @@ from ..model import ANFIS, stack_banks
 from .flat_bank import FlatBank
 from .analytical import AnalyticalSettings, PlannerOptions, PlannerTensors, check_state
 
-__all__ = ["ANFISPlanner", "Feasibility", "PP_FRAMES", "PP_KEYS", "frame_origin", "pp_key", "pp_origin"]
+__all__ = ["ANFISPlanner", "BACKWARD_MODES", "Feasibility", "INVERSE_ITERATIONS", "PP_FRAMES", "PP_KEYS", "frame_origin", "pp_key", "pp_origin"]
+#: how a backward step is made: its own PP bank, or the inverse of the forward bank (module docstring)
+BACKWARD_MODES = ("inverse", "bank")
+#: fixed-point steps of the inverse backward step (from the first-order start ``2 x - PP+(x)``)
+INVERSE_ITERATIONS = 3
 #: frames the PP inputs can be expressed in (origin subtracted from every fingertip)
 PP_FRAMES = ("palm", "centroid", "thumb")
 #: PP bank order: key = 2 * axis + (sense > 0)
@@ -175,6 +189,8 @@ class ANFISPlanner(nn.Module):
             outward contact normal at fingertip ``f`` from the fingertip in the PP frame.
             ``None``: the normals are estimated as pointing away from the fingertip centroid.
         feasibility: the checks of :meth:`plan` (default: none, every step feasible).
+        backward: ``"inverse"``: a backward step inverts the axis's forward bank (exactly
+            reversible; the module docstring); ``"bank"``: the backward bank's own prediction.
 
     Attributes ``input_lower`` / ``input_upper`` travel with the scripted file so a
     caller can tell when an input lies outside what the planner has seen
@@ -183,8 +199,14 @@ class ANFISPlanner(nn.Module):
 
     def __init__(self, pp_banks: List[ANFIS], ik_bank: ANFIS, pp_residual: bool,
                  input_lower: Tensor, input_upper: Tensor, pp_frame: str = "palm",
-                 normal_bank: Optional[ANFIS] = None, feasibility: Optional[Feasibility] = None) -> None:
+                 normal_bank: Optional[ANFIS] = None, feasibility: Optional[Feasibility] = None,
+                 backward: str = "inverse") -> None:
         super().__init__()
+        if backward not in BACKWARD_MODES:
+            raise ValueError(f"expected backward in {BACKWARD_MODES}, got {backward!r}")
+        self.backward_inverse = backward == "inverse"
+        self.inverse_iterations = INVERSE_ITERATIONS
+        self.n_banks = len(PP_KEYS)
         if len(pp_banks) != len(PP_KEYS):
             raise ValueError(f"expected {len(PP_KEYS)} PP banks ({', '.join(PP_KEYS)}), got {len(pp_banks)}")
         for b in pp_banks:
@@ -218,6 +240,7 @@ class ANFISPlanner(nn.Module):
         # finger of each PP and IK system (the ANFIS banks' own input rows, for callers of ``pp``/``ik``)
         self.register_buffer("pp_finger", torch.arange(len(PP_KEYS) * 9) % 9 // 3)  # (6 * 9,)
         self.register_buffer("ik_finger", torch.arange(N_FINGERS * N_JOINTS) // N_JOINTS)  # (12,)
+        self.register_buffer("bank_index", torch.arange(len(PP_KEYS)))  # (6,) the PP banks, as index rows
         self.register_buffer("input_lower", input_lower.detach().to(dtype).clone())
         self.register_buffer("input_upper", input_upper.detach().to(dtype).clone())
         self.rebuild_inference_()
@@ -268,7 +291,7 @@ class ANFISPlanner(nn.Module):
         key = self._key(axis, sense)
         b = fingertips.size(0)
         x = fingertips.reshape(b, 9)
-        nxt = self.pp_flat(x).narrow(1, key * self.n_pp, self.n_pp)  # (B, 9)
+        nxt = self._next(x, key)  # (B, 9)
         return nxt.view(b, 3, 3), self._joints(nxt, x)
 
     def forward_bank(self, fingertips: Tensor, bank: Tensor) -> Tuple[Tensor, Tensor]:
@@ -291,10 +314,38 @@ class ANFISPlanner(nn.Module):
         if fingertips.dim() != 3 or fingertips.size(1) != 3 or fingertips.size(2) != 3:
             raise ValueError("expected fingertips of shape (B, 3, 3), got " + str(list(fingertips.shape)))
 
+    def _next(self, x: Tensor, key: int) -> Tensor:
+        """The next fingertips of step ``key`` (:func:`pp_key`): ``x (B, 9) -> (B, 9)``."""
+        out = self.pp_flat(x)  # (B, 6 * 9): every bank's next fingertips
+        if key % 2 == 1 or not self.backward_inverse:
+            return out.narrow(1, key * self.n_pp, self.n_pp)
+        return self._inverse(x, out, self.bank_index.narrow(0, key + 1, 1))
+
+    def _inverse(self, x: Tensor, out: Tensor, forward_bank: Tensor) -> Tensor:
+        """The ``y`` with ``PP_forward_bank(y) = x``, from every bank's step of ``x`` ``out (B, 6 * 9)``
+        (``forward_bank`` (1,) int64, a forward bank): ``x (B, 9) -> (B, 9)`` (module docstring)."""
+        n, k = self.n_pp, self.n_banks
+        y = 2.0 * x - out.view(-1, k, n).index_select(1, forward_bank).view(-1, n)
+        for _ in range(self.inverse_iterations):
+            y = y + (x - self.pp_flat(y).view(-1, k, n).index_select(1, forward_bank).view(-1, n))
+        return y
+
     def _next_bank(self, x: Tensor, bank: Tensor) -> Tensor:
-        """The next fingertips of PP bank ``bank`` (() or (1,) int64): ``x (B, 9) -> (B, 9)``."""
+        """The next fingertips of PP bank ``bank`` (() or (1,) int64): ``x (B, 9) -> (B, 9)``; with the
+        inverse backward step, both are computed and the bank's sense picks one (no branch on a tensor)."""
         b = x.size(0)
-        return self.pp_flat(x).view(b, -1, self.n_pp).index_select(1, bank.reshape(1)).view(b, self.n_pp)
+        out = self.pp_flat(x)
+        own = out.view(b, -1, self.n_pp).index_select(1, bank.reshape(1)).view(b, self.n_pp)
+        if not self.backward_inverse:
+            return own
+        # a forward step skips the inverse (torch.cond: one branch runs, in the exported program too);
+        # the operands go in flat: with (B, ...) operands export kept its "B >= 2" tracing assumption
+        # as a runtime assert, and the deploy loop calls batch 1
+        n = self.n_pp
+        return torch.cond((bank.reshape(()) % 2) == 1, lambda xf, of, wf, fb: wf.clone(),
+                          lambda xf, of, wf, fb: self._inverse(xf.view(-1, n), of.view(-1, self.n_banks * n),
+                                                               fb).reshape(-1),
+                          (x.reshape(-1), out.reshape(-1), own.reshape(-1), bank.reshape(1) | 1)).view(b, n)
 
     def _joints(self, nxt: Tensor, x: Tensor) -> Tensor:
         """The IK bank's joints: ``nxt (B, 9)``, the step's input ``x (B, 9)`` -> ``(B, F, J)``
@@ -348,7 +399,7 @@ class ANFISPlanner(nn.Module):
         key = self._key(axis, sense)
         b = fingertips.size(0)
         x = fingertips.reshape(b, 9)
-        nxt = self.pp_flat(x).narrow(1, key * self.n_pp, self.n_pp)  # (B, 9)
+        nxt = self._next(x, key)  # (B, 9)
         joints, normal, _ = self._ik_normals(nxt, x)
         p = nxt.view(b, 3, 3)
         return p, joints, normal, self.feasibility(p, joints, normal)

@@ -91,14 +91,21 @@ def finger_contacts(scene) -> np.ndarray:
     return out
 
 
+def _tip_geoms(scene) -> np.ndarray:
+    """(ngeom,) bool: the geom is a fingertip capsule."""
+    out = np.zeros(scene.model.ngeom, dtype=bool)
+    tips = np.asarray(scene.index.tip_geom)
+    out[tips[tips >= 0]] = True
+    return out
+
+
 def link_contacts(scene) -> np.ndarray:
     """(F,) bool: a geom of the finger other than its fingertip capsule touches the object (at the
     scene's last forward pass)."""
     out = np.zeros(_NF, dtype=bool)
     if scene.data.ncon:
         _, finger, (con, keep) = _active_finger_contacts(scene.data, finger_of_geom(scene))
-        tips = np.asarray(scene.index.tip_geom)
-        not_tip = ~np.isin(con.geom[keep], tips[tips >= 0]).any(1)  # (K,) neither geom a fingertip
+        not_tip = ~_tip_geoms(scene)[con.geom[keep]].any(1)  # (K,) neither geom a fingertip
         out[finger[not_tip]] = True
     return out
 
@@ -118,8 +125,7 @@ class SlipMeter:
     def __init__(self, scene) -> None:
         self.scene = scene
         self.finger_of_geom = finger_of_geom(scene).tolist()
-        tips = {int(g) for g in np.asarray(scene.index.tip_geom) if g >= 0}
-        self.is_tip_geom = [g in tips for g in range(len(self.finger_of_geom))]
+        self.is_tip_geom = _tip_geoms(scene).tolist()
         self.link_touching = [False] * _NF  # the last step's link contacts (F,)
         self.dt = float(scene.model.opt.timestep)
         self.elliptic = scene.model.opt.cone == 1  # fixed for the meter's life: one rollout

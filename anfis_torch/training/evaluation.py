@@ -20,6 +20,8 @@ planner's own trajectory from the same grasp, step by step while both run:
 * joint-limit violations: learned joint values outside the URDF limits, over its whole run;
 * stop agreement: the learned planner stops within ``stop_tol_deg`` (1 deg) of the
   analytical planner's stop (a run that reaches the largest rotation stops there);
+* cycle drift: the learned planner's largest fingertip distance from the start after five
+  10 deg out-and-back cycles (:func:`cycle_drift`; the deploy loop's cycles);
 * contact spin, both planners: how far each fingertip turns about its contact normal
   relative to the object, per step, as a share of the step (:func:`contact_spin`). A
   contact that spins is sliding in torsion, and MuJoCo's elliptic cone then leaves it
@@ -43,7 +45,7 @@ from ..hand import AllegroHand
 from ..planning import ANFISPlanner, AnalyticalPlanner, StopReason
 from ..planning.contact import Objects
 
-__all__ = ["IK_NAMES", "NORMAL_NAMES", "PP_NAMES", "Run", "closed_loop", "contact_spin", "one_step_errors",
+__all__ = ["IK_NAMES", "NORMAL_NAMES", "PP_NAMES", "Run", "closed_loop", "contact_spin", "cycle_drift", "one_step_errors",
            "rollout_analytical", "rollout_learned", "tip_turn_per_step"]
 
 PP_NAMES = [f"f{f + 1}_{c}" for f in range(3) for c in "xyz"]
@@ -208,6 +210,27 @@ def contact_spin(hand: AllegroHand, run: Run, axis: int, sense: int, step_deg: f
     return torch.where(alive[..., None], spin, torch.full_like(spin, float("nan")))
 
 
+@torch.no_grad()
+def cycle_drift(planner: ANFISPlanner, p0: Tensor, axis: int, angle_deg: float = 10.0, cycles: int = 5,
+                step_deg: float = 0.5) -> Tensor:
+    """How far out-and-back cycles walk the learned planner's fingertips away from where they started.
+
+    From ``p0 (B, F, 3)``, ``cycles`` times ``angle_deg`` forward and the same back about ``axis``,
+    each step fed the planner's own prediction (as the closed loop and the deploy loop do; no
+    feasibility stop: this measures the steps, not where they end).
+
+    Returns:
+        (B,) the largest fingertip's distance from its start (mm).
+    """
+    n = int(round(angle_deg / step_deg))
+    p = p0.to(planner.input_lower.dtype)
+    for _ in range(cycles):
+        for sense in (1, -1):
+            for _ in range(n):
+                p = planner(p, axis, sense)[0]
+    return (p.double() - p0.double()).norm(dim=-1).amax(-1) * 1000.0
+
+
 def _mean_spin_share(spins: Sequence[Tensor], step_deg: float) -> Optional[float]:
     """Mean |spin| over every fingertip and step of ``spins`` ((B, T, F) each), over the step; None if none."""
     v = torch.cat([s.reshape(-1) for s in spins])
@@ -265,7 +288,8 @@ def closed_loop(planner: ANFISPlanner, hand: AllegroHand, analytical: Analytical
     Returns:
         ``({"X": {"anfis": metrics, "analytical": metrics}, ...}, {"X+": {"anfis": Run, "analytical": Run}, ...})``
         with the metrics aggregated over grasps and senses (module docstring); ``contact_spin_share``:
-        the mean |:func:`contact_spin`| over the step, every fingertip and step of both senses.
+        the mean |:func:`contact_spin`| over the step, every fingertip and step of both senses;
+        ``cycle_drift_mm``: the largest :func:`cycle_drift` of the grasps.
     """
     results: Dict[str, dict] = {}
     runs: Dict[str, Dict[str, Run]] = {}
@@ -295,6 +319,7 @@ def closed_loop(planner: ANFISPlanner, hand: AllegroHand, analytical: Analytical
                 "stop_agreement": sum(agree) / len(agree),
                 "runs": len(agree),
                 "contact_spin_share": _mean_spin_share(spins["anfis"], step_deg),
+                "cycle_drift_mm": float(cycle_drift(planner, p0, axis, step_deg=step_deg).max()),
             },
             "analytical": {"reached_deg": sum(stops_r) / len(stops_r),
                            "contact_spin_share": _mean_spin_share(spins["analytical"], step_deg)},

@@ -57,6 +57,7 @@ def summarize_folds(reports: Sequence[dict]) -> tuple[dict, str]:
                 "reached_deg": cl["reached_deg"], "reference_reached_deg": rep["closed_loop"][axis]["analytical"]["reached_deg"],
                 "analytical_contact_spin": rep["closed_loop"][axis]["analytical"].get("contact_spin_share"),
                 "anfis_contact_spin": cl.get("contact_spin_share"),
+                "cycle_drift_mm": cl.get("cycle_drift_mm"),
             }
             turn = rep.get("tip_turn", {}).get(axis)
             if turn is not None:  # fingertip turn per 0.5 deg object step: this object's, the others', learned
@@ -108,12 +109,16 @@ def _f(v, fmt="{:.2f}") -> str:
 def _markdown(rows: list[dict], goals: dict) -> str:
     lines = ["# Leave-one-object-out: all folds", "",
              "## Kinematic closed loop (learned planner against the analytical one, full range)", "",
+             "Cycle drift: the learned planner's largest fingertip distance from the start after five 10° "
+             "out-and-back cycles.", "",
              "| held out | axis | IK MSE rad² | analytical reaches ° | learned reaches ° | stop agreement | "
-             "max rotation error ° | grasp distortion mm | limit violations |", "|---|---|---|---|---|---|---|---|---|"]
+             "max rotation error ° | grasp distortion mm | limit violations | cycle drift mm |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['object']} | {r['axis']} | {r['ik_mse_rad2']:.2e} | {r['reference_reached_deg']:.1f} | "
                      f"{r['reached_deg']:.1f} | {r['stop_agreement'] * 100:.0f} % of {r['runs']} | "
-                     f"{r['rotation_error_deg']:.2f} | {r['grasp_distortion_mm']:.2f} | {r['limit_violations']} |")
+                     f"{r['rotation_error_deg']:.2f} | {r['grasp_distortion_mm']:.2f} | {r['limit_violations']} | "
+                     f"{_f(r.get('cycle_drift_mm'), '{:.4f}')} |")
     turns = [r for r in rows if r.get("tip_turn_data") is not None]
     if turns:
         lines += ["", "## How far the fingertips turn per 0.5° of the object", "",

@@ -121,15 +121,18 @@ def check_config(cfg: DictConfig) -> None:
 
 
 def build_planner(module: HybridANFISModule, dm: RotationDataModule,
-                  hand: AllegroHand | None = None, settings: AnalyticalSettings | None = None) -> ANFISPlanner:
-    """The planner of the trained banks, with the analytical planner's checks (``settings``) on its predictions."""
+                  hand: AllegroHand | None = None, settings: AnalyticalSettings | None = None,
+                  backward: str = "inverse") -> ANFISPlanner:
+    """The planner of the trained banks, with the analytical planner's checks (``settings``) on its
+    predictions; ``backward``: how it makes backward steps (:class:`ANFISPlanner`)."""
     lo, hi = dm.input_range()
     pp = [module.banks[name] for name in PP_BANKS]
     dtype = module.torch_dtype
     hand = hand or AllegroHand(dtype=torch.float64)
     feasibility = Feasibility(hand, settings, dtype=dtype)
     return ANFISPlanner(pp, module.banks["ik"], dm.pp_residual, lo.to(dtype), hi.to(dtype),
-                        pp_frame=dm.pp_frame, normal_bank=module.banks["normal"], feasibility=feasibility)
+                        pp_frame=dm.pp_frame, normal_bank=module.banks["normal"], feasibility=feasibility,
+                        backward=backward)
 
 
 def validation_objective(module: HybridANFISModule, dm: RotationDataModule) -> dict:
@@ -249,7 +252,7 @@ def _run(cfg: DictConfig) -> dict:
 
     hand = AllegroHand(dtype=torch.float64)
     analytical = AnalyticalPlanner(hand)
-    planner = build_planner(module, dm, hand, analytical.settings)
+    planner = build_planner(module, dm, hand, analytical.settings, str(cfg.get("pp_backward", "inverse")))
     test = dm.test
     pcfg = cfg.evaluation
     grasps, sequences = _grasps_per_axis(dm, int(pcfg.max_grasps))
@@ -323,7 +326,8 @@ def _run(cfg: DictConfig) -> dict:
             "planner_pt2": "planner.pt2",
             "model": {**module.structure(), "order": int(cfg.model.order),
                       "optimizer": str(cfg.model.optimizer), "epochs": int(cfg.trainer.max_epochs),
-                      "pp_residual": bool(dm.pp_residual), "pp_frame": dm.pp_frame},
+                      "pp_residual": bool(dm.pp_residual), "pp_frame": dm.pp_frame,
+                      "pp_backward": "inverse" if planner.backward_inverse else "bank"},
             "best_epoch": {k: h.best_epoch.tolist() for k, h in module.histories.items()},
             "dataset": {"path": str(dm.dataset_path), "counts": {"total": int(len(dm.dataset))}},
             "planner_input_range": {"lower": planner.input_lower.tolist(), "upper": planner.input_upper.tolist()},

@@ -64,6 +64,12 @@ def write_report_md(report: dict, path: Path) -> None:
               "fingertips (FK of its joints) with the analytical planner's at the same step, while both run; "
               "a stop agrees within 1 deg.", "",
               "Figures: `figures/` (`stop_agreement.png`). Planner: `planner.pt` (TorchScript).", ""]
+    drift = {axis: m["anfis"].get("cycle_drift_mm") for axis, m in report["closed_loop"].items()}
+    if any(v is not None for v in drift.values()):
+        lines += ["Five 10° out-and-back cycles from each grasp walk the learned planner's fingertips this far "
+                  "from where they started (largest fingertip, mm; `pp_backward`: "
+                  f"{report.get('model', {}).get('pp_backward', 'inverse')}): " + "; ".join(
+                      f"{axis} {_cell(v, '{:.4f}')}" for axis, v in drift.items()) + ".", ""]
     spins = {axis: (m["analytical"].get("contact_spin_share"), m["anfis"].get("contact_spin_share"))
              for axis, m in report["closed_loop"].items()}
     if any(v is not None for pair in spins.values() for v in pair):

@@ -26,7 +26,8 @@ def parts():
 @pytest.mark.parametrize("residual", [True, False])
 def test_planner_equals_banks_evaluated_one_by_one(parts, frame, residual):
     pp, ik = parts
-    planner = ANFISPlanner(pp, ik, residual, torch.zeros(3, 3), torch.full((3, 3), 0.1), pp_frame=frame)
+    planner = ANFISPlanner(pp, ik, residual, torch.zeros(3, 3), torch.full((3, 3), 0.1), pp_frame=frame,
+                           backward="bank")  # every bank's own step (the inverse backward step: test_planner_step)
     p = torch.rand(7, 3, 3, dtype=torch.float64) * 0.1
     origin = pp_origin(p, frame)
     for axis in range(3):
@@ -66,6 +67,8 @@ def test_planner_rejects_bad_inputs(parts):
         ANFISPlanner(pp[:5], ik, True, torch.zeros(3, 3), torch.ones(3, 3))
     with pytest.raises(ValueError, match="expected an IK bank of 12 systems"):
         ANFISPlanner(pp, pp[0], True, torch.zeros(3, 3), torch.ones(3, 3))
+    with pytest.raises(ValueError, match="expected backward in"):
+        ANFISPlanner(pp, ik, True, torch.zeros(3, 3), torch.ones(3, 3), backward="mirror")
     planner = ANFISPlanner(pp, ik, True, torch.zeros(3, 3), torch.ones(3, 3))
     with pytest.raises(ValueError, match=r"expected fingertips of shape \(B, 3, 3\)"):
         planner(torch.zeros(2, 3, 4, dtype=torch.float64), 0, 1)

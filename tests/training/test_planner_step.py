@@ -30,7 +30,8 @@ def golden():
     cases = torch.load(GOLDEN / "cases.pt", weights_only=True)
     planner = ANFISPlanner([banks[n] for n in PP_BANKS], banks["ik"], cases["pp_residual"], cases["input_lower"],
                            cases["input_upper"], pp_frame=cases["pp_frame"], normal_bank=banks["normal"],
-                           feasibility=Feasibility(AllegroHand(dtype=torch.float64), AnalyticalSettings()))
+                           feasibility=Feasibility(AllegroHand(dtype=torch.float64), AnalyticalSettings()),
+                           backward="bank")  # the golden steps are the banks' own (both senses)
     return planner.eval(), cases
 
 
@@ -67,6 +68,50 @@ def test_plan_equals_the_golden_step(golden, tmp_path):
                 assert torch.equal(nxt, step[0]) and torch.equal(q, step[1])
                 torch.testing.assert_close(scripted.normals(want[0]), want[2], atol=1e-13, rtol=0)
     assert {0, 2, 3, 6}.issubset(reasons)  # the golden cases exercise several checks
+
+
+def test_inverse_backward_steps_undo_the_forward_steps(golden, tmp_path):
+    """backward="inverse" (the default): a backward step is the fingertips the forward bank takes to the
+    input (to rounding), so five 10 deg out-and-back cycles return to the start; forward steps are the
+    bank's own; plan, plan_bank, forward and the TorchScript file agree."""
+    from anfis_torch.training.evaluation import cycle_drift
+    from anfis_torch.training.export import export_planner
+
+    banks_planner, cases = golden
+    planner = ANFISPlanner(list(_pp_banks()), banks_planner.ik, cases["pp_residual"], cases["input_lower"],
+                           cases["input_upper"], pp_frame=cases["pp_frame"], normal_bank=banks_planner.normal,
+                           feasibility=banks_planner.feasibility).eval()
+    scripted = export_planner(planner, tmp_path / "planner.pt")
+    x = cases["fingertips"]
+    with torch.no_grad():
+        for axis in range(3):
+            back = planner.plan(x, axis, -1)
+            fwd_of_back = planner(back[0], axis, 1)[0]
+            torch.testing.assert_close(fwd_of_back, x, atol=2e-9, rtol=0)  # PP+(y) = x: measured 0.6 nm
+            own = banks_planner(x, axis, -1)[0]
+            assert (back[0] - own).abs().max() > 1e-7  # not the backward bank's step
+            _assert_step(planner.plan(x, axis, 1), cases[f"{axis}+1"])  # forward: the bank's, unchanged
+            for got in (scripted.plan(x, axis, -1), planner.plan_bank(x, torch.tensor(2 * axis))):
+                for g, w in zip(got[:4], back):
+                    torch.testing.assert_close(g, w, atol=1e-13, rtol=0)
+            nxt, q = scripted(x, axis, -1)
+            assert torch.equal(nxt, scripted.plan(x, axis, -1)[0]) and torch.equal(q, scripted.plan(x, axis, -1)[1])
+            # five 10 deg out-and-back cycles (evaluation.cycle_drift, mm) against the same loop written out
+            drift = cycle_drift(planner, x[:8], axis)
+            p = x[:8]
+            for _ in range(5):
+                for sense in (1, -1):
+                    for _ in range(20):
+                        p = planner(p, axis, sense)[0]
+            torch.testing.assert_close(drift, (p - x[:8]).norm(dim=-1).amax(-1) * 1000, atol=1e-12, rtol=0)
+            assert drift.max() < 1e-5, drift  # under 10 nm
+            # the two banks do not undo each other: the same cycles drift the grasp
+            assert cycle_drift(banks_planner, x[:8], axis).max() > 0.1  # measured: about a millimetre
+
+
+def _pp_banks():
+    banks, _ = load_banks_checkpoint(GOLDEN / "banks.pt")
+    return [banks[n] for n in PP_BANKS]
 
 
 def test_unstackable_banks_are_called_one_by_one(golden):
