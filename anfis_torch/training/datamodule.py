@@ -95,22 +95,33 @@ def cached_dataset(cache_dir: Path, seed: int, sequences_per_axis: int = 5,
     return ds, path
 
 
-def bank_arrays(ds: Dataset, pp_residual: bool, pp_frame: str = "palm"
+def bank_arrays(ds: Dataset, pp_residual: bool, pp_frame: str = "palm", pp_reversed: bool = False
                 ) -> Dict[str, Tuple[np.ndarray, np.ndarray]]:
     """``{bank: (x (N_b, S, 3), y (N_b, S))}`` for the IK bank, the normal bank and the six PP banks.
 
     PP inputs are the fingertips in ``pp_frame`` (see :func:`pp_origin`); targets
-    the displacement (``pp_residual``) or the next fingertip in that frame.
+    the displacement (``pp_residual``) or the next fingertip in that frame.  ``pp_reversed``:
+    each PP bank also fits the other sense's steps turned around (``P_k+1 -> P_k``): the rolling
+    step is reversible, so a step back about an axis is a step forward read the other way, and
+    both banks of an axis see the whole range (one sense's sequences alone cover one side of the
+    start grasp only).
     """
     out = {"ik": (ds.p_k[:, _IK_FINGER], ds.q_k.reshape(len(ds), 12))}
     origin = pp_origin(torch.as_tensor(ds.p_k), pp_frame).numpy()  # (N, 1, 3)
     rel = ds.p_k - origin
     out["normal"] = (rel[:, _PP_FINGER], ds.n_k.reshape(len(ds), 9))
+    origin_next = pp_origin(torch.as_tensor(ds.p_next), pp_frame).numpy() if pp_reversed else None
     for a in range(3):
         for s in (-1, 1):
             m = (ds.axis == a) & (ds.sense == s)
             target = ds.p_next[m] - ds.p_k[m] if pp_residual else ds.p_next[m] - origin[m]
-            out[bank_name(a, s)] = (rel[m][:, _PP_FINGER], target.reshape(-1, 9))
+            x, y = rel[m][:, _PP_FINGER], target.reshape(-1, 9)
+            if pp_reversed:  # the other sense's steps, from P_k+1 back to P_k
+                r = (ds.axis == a) & (ds.sense == -s)
+                back = ds.p_k[r] - ds.p_next[r] if pp_residual else ds.p_k[r] - origin_next[r]
+                x = np.concatenate([x, (ds.p_next[r] - origin_next[r])[:, _PP_FINGER]])
+                y = np.concatenate([y, back.reshape(-1, 9)])
+            out[bank_name(a, s)] = (x, y)
     return out
 
 
@@ -194,6 +205,7 @@ class RotationDataModule(L.LightningDataModule):
             replacing them breaks ``FK(q) = p`` in those samples.
         pp_residual: PP targets are ``P_k+1 - P_k``.
         pp_frame: frame of the PP inputs: ``palm``, ``centroid`` or ``thumb``.
+        pp_reversed: each PP bank also fits the other sense's steps turned around (:func:`bank_arrays`).
         ik_jitter_copies: the IK bank also fits this many jittered copies of every training
             fingertip, solved by the project IK (:mod:`anfis_torch.data.ik_workspace`; hand
             kinematics, no object); 0: the rotation samples alone (the paper).
@@ -206,7 +218,7 @@ class RotationDataModule(L.LightningDataModule):
                  cache_dir: str = "data_cache", seed: int = 0, sequences_per_axis: int = 5,
                  val_source: str = "sequences", val_fraction: float = 0.2, clean: str = DEFAULT_CLEANING, pp_residual: bool = True, pp_frame: str = "centroid",
                  ik_jitter_copies: int = 2, ik_jitter_mm: float = 5.0, chunk: int = 2048,
-                 dtype: str = "float64") -> None:
+                 dtype: str = "float64", pp_reversed: bool = True) -> None:
         super().__init__()
         if val_source not in ("sequences", "none"):
             raise ValueError(f"expected val_source 'sequences' (of the training objects) or 'none', got {val_source!r}; "
@@ -228,6 +240,7 @@ class RotationDataModule(L.LightningDataModule):
         self.clean = clean
         self.pp_residual = pp_residual
         self.pp_frame = pp_frame
+        self.pp_reversed = bool(pp_reversed)
         self.chunk = chunk
         self.dtype = parse_dtype(dtype)
         self.dataset: Optional[Dataset] = None
@@ -244,7 +257,7 @@ class RotationDataModule(L.LightningDataModule):
                                                              self.sequences_per_axis, self.clean)
         train_all, self.test = split_leave_one_object_out(self.dataset, self.test_object)
         self.train, self.val = self._split_val(train_all)
-        arrays = {split: bank_arrays(ds, self.pp_residual, self.pp_frame)
+        arrays = {split: bank_arrays(ds, self.pp_residual, self.pp_frame, self.pp_reversed)
                   for split, ds in (("train", self.train), ("val", self.val), ("test", self.test))
                   if ds is not None and len(ds)}
         if self.ik_jitter_copies and "train" in arrays:

@@ -9,6 +9,7 @@ val_fraction: 0.2         # share of training sequences held out when val_source
 clean: none               # box-whisker outlier replacement: none | run | dataset (see README)
 pp_residual: true         # ANFIS-PP learns P_k+1 - P_k (added back in the planner)
 pp_frame: centroid        # PP inputs relative to: palm | centroid (the rotation pivot) | thumb (paper origin)
+pp_reversed: true         # each PP bank also fits the other sense's steps turned around (P_k+1 -> P_k): both see the whole range
 ik_jitter_copies: 2       # the IK bank also fits jittered copies of the training fingertips (project IK, no object; 0: paper)
 ik_jitter_mm: 5.0         # their jitter per coordinate (standard deviation, mm)
 chunk: 2048

@@ -34,7 +34,9 @@ from anfis_torch.distributed import run_local
 from .conftest import compose_train, fit_module
 
 ROOT = Path(__file__).resolve().parents[2]
-OVERRIDES = ["experiment=smoke", "data.chunk=128", "logger=none", "trainer.max_epochs=4", "model.ridge=1e-5"]
+# (data.pp_reversed=false: one PP bank then has a single chunk, which rank 1 goes without)
+OVERRIDES = ["experiment=smoke", "data.chunk=128", "logger=none", "trainer.max_epochs=4", "model.ridge=1e-5",
+             "data.pp_reversed=false"]
 
 
 def _check_shares(cache):
