@@ -16,6 +16,14 @@ def compose_train(overrides):
         return compose(config_name="train", overrides=overrides)
 
 
+def smoke_data(run_dir, cache_dir, overrides=()):
+    """The set-up data module of ``experiment=smoke`` with ``overrides``, its data from ``cache_dir``."""
+    dm = instantiate(compose_train(["experiment=smoke", f"run_dir={run_dir}", f"data.cache_dir={cache_dir}",
+                                    *overrides]).data)
+    dm.setup("fit")
+    return dm
+
+
 @pytest.fixture(scope="session")
 def smoke_cache(tmp_path_factory):
     """A data cache folder holding the smoke data set (``experiment=smoke``), made once per session."""

@@ -2,17 +2,12 @@
 
 import numpy as np
 import torch
-from hydra.utils import instantiate
 
-from .conftest import compose_train
+from .conftest import smoke_data
 
 
 def _data(tmp_path, cache, copies):
-    cfg = compose_train(["experiment=smoke", f"run_dir={tmp_path}", f"data.cache_dir={cache}",
-                         f"data.ik_jitter_copies={copies}"])
-    dm = instantiate(cfg.data)
-    dm.setup("fit")
-    return dm
+    return smoke_data(tmp_path, cache, [f"data.ik_jitter_copies={copies}"])
 
 
 def test_only_the_ik_bank_gets_the_jittered_rows(tmp_path, smoke_cache):

@@ -1,19 +1,14 @@
 """The PP banks also fit the other sense's steps turned around (data.pp_reversed)."""
 
 import numpy as np
-from hydra.utils import instantiate
 
 from anfis_torch.planning import pp_origin
 
-from .conftest import compose_train
+from .conftest import smoke_data
 
 
 def _data(tmp_path, cache, reversed_steps):
-    cfg = compose_train(["experiment=smoke", f"run_dir={tmp_path}", f"data.cache_dir={cache}",
-                         f"data.pp_reversed={str(reversed_steps).lower()}"])
-    dm = instantiate(cfg.data)
-    dm.setup("fit")
-    return dm
+    return smoke_data(tmp_path, cache, [f"data.pp_reversed={str(reversed_steps).lower()}"])
 
 
 def test_each_pp_bank_gets_the_other_senses_steps_read_backwards(tmp_path, smoke_cache):
