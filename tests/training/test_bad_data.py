@@ -152,7 +152,8 @@ def test_a_planner_that_gives_nan_is_never_written(tmp_path):
         export_planner(planner, tmp_path / "planner.pt", probes=probes)
     with torch.no_grad():
         planner.ik.consequent.theta[3, 0, 0] = 0.0
-        planner.pp.consequent.theta[18:27].fill_(1e308)  # Y- (bank 2): finite parameters, outputs that overflow
-    with pytest.raises(PlannerExportError, match="expected finite outputs, got NaN/inf for 20 of 20 inputs of axis Y sense -1"):
+        # Y+ (bank 3, which the Y- steps invert too): finite parameters, outputs that overflow
+        planner.pp.consequent.theta[27:36].fill_(1e308)
+    with pytest.raises(PlannerExportError, match="expected finite outputs, got NaN/inf for 20 of 20 inputs of axis Y sense"):
         export_planner(planner, tmp_path / "planner.pt", probes=probes)
     assert not (tmp_path / "planner.pt").exists() and not list(tmp_path.glob(".planner.pt*"))

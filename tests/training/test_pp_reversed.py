@@ -8,7 +8,7 @@ from .conftest import smoke_data
 
 
 def _data(tmp_path, cache, reversed_steps):
-    return smoke_data(tmp_path, cache, [f"data.pp_reversed={str(reversed_steps).lower()}"])
+    return smoke_data(tmp_path, cache, [f"data.pp_reversed={str(reversed_steps).lower()}", "data.ik_jitter_copies=0"])
 
 
 def test_each_pp_bank_gets_the_other_senses_steps_read_backwards(tmp_path, smoke_cache):
