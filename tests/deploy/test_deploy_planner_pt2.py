@@ -33,6 +33,22 @@ def _planner(dtype=torch.float64) -> ANFISPlanner:
                         normal_bank=bank(9, 7), feasibility=Feasibility(AllegroHand(dtype=dtype), dtype=dtype))
 
 
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory):
+    """``get(dtype) -> (planner, planner.pt2 path)``: each dtype's planner exported once per module."""
+    files = {}
+
+    def get(dtype=torch.float64):
+        if dtype not in files:
+            planner = _planner(dtype)
+            path = tmp_path_factory.mktemp("pt2") / "planner.pt2"
+            export_planner_pt2(planner, path)
+            files[dtype] = (planner, path)
+        return files[dtype]
+
+    return get
+
+
 @no_deprecations
 def test_formats_agree():
     assert PT2_FORMAT == PLANNER_FORMAT  # deploy cannot import the exporter: one constant each
@@ -41,10 +57,9 @@ def test_formats_agree():
 
 @no_deprecations
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
-def test_loaded_pt2_equals_the_planner(tmp_path, dtype):
-    planner = _planner(dtype)
-    export_planner_pt2(planner, tmp_path / "planner.pt2")
-    loaded = load_planner(tmp_path / "planner.pt2")
+def test_loaded_pt2_equals_the_planner(exported, dtype):
+    planner, path = exported(dtype)
+    loaded = load_planner(path)
     assert loaded.kind == "exported_program" and loaded.dtype == dtype
     np.testing.assert_array_equal(loaded.input_upper, planner.input_upper.double().numpy())
     tips = np.random.default_rng(0).uniform(0.0, 0.1, (3, 3))
@@ -70,15 +85,15 @@ def test_loaded_pt2_equals_the_planner(tmp_path, dtype):
 
 
 @no_deprecations
-def test_batch_is_dynamic(tmp_path):
-    planner = _planner()
-    export_planner_pt2(planner, tmp_path / "planner.pt2")
-    module = load_planner(tmp_path / "planner.pt2").module
-    for b in (1, 3, 17):
+def test_batch_is_dynamic(exported):
+    """Any batch, forward (Z+, bank 5) and backward (Z-, bank 4: the inverse step under torch.cond)."""
+    planner, path = exported()
+    module = load_planner(path).module
+    for b, bank in ((1, 5), (3, 5), (17, 5), (1, 4), (3, 4), (17, 4)):
         p = torch.rand(b, 3, 3, dtype=torch.float64) * 0.12
-        nxt, q, normal, reason, inside, normal_in = module(p, torch.tensor(5))
+        nxt, q, normal, reason, inside, normal_in = module(p, torch.tensor(bank))
         with torch.no_grad():
-            want = planner.plan(p, 2, 1)
+            want = planner.plan(p, 2, 1 if bank == 5 else -1)
         torch.testing.assert_close(nxt, want[0], atol=1e-12, rtol=0)
         torch.testing.assert_close(q, want[1], atol=1e-12, rtol=0)
         torch.testing.assert_close(normal, want[2], atol=1e-12, rtol=0)
@@ -88,7 +103,7 @@ def test_batch_is_dynamic(tmp_path):
 
 
 @no_deprecations
-def test_refusals_name_what_was_expected(tmp_path):
+def test_refusals_name_what_was_expected(tmp_path, exported):
     junk = tmp_path / "junk.pt2"
     junk.write_bytes(b"not a zip")
     with pytest.raises(PlannerFileError, match="expected a torch.export archive"):
@@ -97,8 +112,7 @@ def test_refusals_name_what_was_expected(tmp_path):
     torch.export.save(ep, str(tmp_path / "other.pt2"))
     with pytest.raises(PlannerFileError, match="expected extra/anfis_planner.json"):
         load_planner(tmp_path / "other.pt2")
-    export_planner_pt2(_planner(), tmp_path / "old.pt2")
-    with zipfile.ZipFile(tmp_path / "old.pt2") as z:
+    with zipfile.ZipFile(exported()[1]) as z:
         items = {n: z.read(n) for n in z.namelist()}
     with zipfile.ZipFile(tmp_path / "old.pt2", "w") as z:
         for n, data in items.items():

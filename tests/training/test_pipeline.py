@@ -170,12 +170,14 @@ def test_every_config_instantiates(overrides, tmp_path):
     assert set(cfg.evaluation.max_angle_deg) == {"X", "Y", "Z"}
 
 
-def test_an_interrupted_run_resumes_to_the_same_result(tmp_path, monkeypatch):
-    """Interrupted after epoch 2 of 3, then ``ckpt_path=.../last.ckpt``: the same banks and report."""
+def test_an_interrupted_run_resumes_to_the_same_result(tmp_path, monkeypatch, smoke_cache):
+    """Interrupted after epoch 2 of 3, then ``ckpt_path=.../last.ckpt``: the same banks and report
+    (the session's smoke data; no physics: the banks and the closed loop say whether it resumed)."""
     from anfis_torch.fis import load_banks_checkpoint
     from anfis_torch.training import HybridANFISModule, run
 
-    common = ["experiment=smoke", f"data.cache_dir={tmp_path / 'cache'}", "logger=none", "figures=false"]
+    common = ["experiment=smoke", f"data.cache_dir={smoke_cache}", "logger=none", "figures=false",
+              "physics.enabled=false"]
     full = run(_compose(common + [f"run_dir={tmp_path / 'full'}"]))
 
     original = HybridANFISModule.on_train_epoch_start
