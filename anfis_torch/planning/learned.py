@@ -332,7 +332,7 @@ class ANFISPlanner(nn.Module):
 
     def _next_bank(self, x: Tensor, bank: Tensor) -> Tensor:
         """The next fingertips of PP bank ``bank`` (() or (1,) int64): ``x (B, 9) -> (B, 9)``; with the
-        inverse backward step, both are computed and the bank's sense picks one (no branch on a tensor)."""
+        inverse backward step, the bank's sense picks the branch (``torch.cond``: the bank is a tensor)."""
         b = x.size(0)
         out = self.pp_flat(x)
         own = out.view(b, -1, self.n_pp).index_select(1, bank.reshape(1)).view(b, self.n_pp)
