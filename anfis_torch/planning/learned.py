@@ -333,19 +333,17 @@ class ANFISPlanner(nn.Module):
     def _next_bank(self, x: Tensor, bank: Tensor) -> Tensor:
         """The next fingertips of PP bank ``bank`` (() or (1,) int64): ``x (B, 9) -> (B, 9)``; with the
         inverse backward step, the bank's sense picks the branch (``torch.cond``: the bank is a tensor)."""
-        b = x.size(0)
+        b, n, k = x.size(0), self.n_pp, self.n_banks
         out = self.pp_flat(x)
-        own = out.view(b, -1, self.n_pp).index_select(1, bank.reshape(1)).view(b, self.n_pp)
         if not self.backward_inverse:
-            return own
+            return out.view(b, k, n).index_select(1, bank.reshape(1)).view(b, n)
         # a forward step skips the inverse (torch.cond: one branch runs, in the exported program too);
         # the operands go in flat: with (B, ...) operands export kept its "B >= 2" tracing assumption
         # as a runtime assert, and the deploy loop calls batch 1
-        n = self.n_pp
-        return torch.cond((bank.reshape(()) % 2) == 1, lambda xf, of, wf, fb: wf.clone(),
-                          lambda xf, of, wf, fb: self._inverse(xf.view(-1, n), of.view(-1, self.n_banks * n),
-                                                               fb).reshape(-1),
-                          (x.reshape(-1), out.reshape(-1), own.reshape(-1), bank.reshape(1) | 1)).view(b, n)
+        return torch.cond((bank.reshape(()) % 2) == 1,
+                          lambda xf, of, bk: of.view(-1, k, n).index_select(1, bk).reshape(-1),
+                          lambda xf, of, bk: self._inverse(xf.view(-1, n), of.view(-1, k * n), bk | 1).reshape(-1),
+                          (x.reshape(-1), out.reshape(-1), bank.reshape(1))).view(b, n)
 
     def _joints(self, nxt: Tensor, x: Tensor) -> Tensor:
         """The IK bank's joints: ``nxt (B, 9)``, the step's input ``x (B, 9)`` -> ``(B, F, J)``

@@ -25,9 +25,9 @@ planner's own trajectory from the same grasp, step by step while both run:
 * contact spin, both planners: how far each fingertip turns about its contact normal
   relative to the object, per step, as a share of the step (:func:`contact_spin`). A
   contact that spins is sliding in torsion, and MuJoCo's elliptic cone then leaves it
-  less tangential friction: about Z the tripod pinches the object along Z and no
-  finger joint turns a tip about Z, so every contact spins by the whole step there
-  (docs/physics.md, "Why the object lags about Z").
+  less tangential friction: about Z the tripod pinches the object along Z and the
+  fingertips hardly turn about Z with it, so every contact spins by about the whole
+  step there (docs/physics.md, "Why the object lags about Z").
 
 The object's own rotation is measured in the physics check (:mod:`.physics`).
 """
