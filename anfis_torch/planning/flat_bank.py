@@ -11,12 +11,12 @@ features:
 * the MF arguments ``t = (x_d - c) / a = x_d / a - c / a`` of every system, input and MF,
 * the rule outputs ``f_r = theta_r . [x, 1]`` of every system and rule,
 
-are the columns of ``addmm(bias, features (B, C), W (C, S*D*M + S*R))``, ``W`` holding one
+are the columns of ``features (B, C) @ W (C, S*D*M + S*R) + bias``, ``W`` holding one
 nonzero per MF column (``1 / a`` in the row of the feature the system's input reads) and the
 consequent coefficients of the rule columns.  Then ``log mu`` (gbell: ``-softplus(b log t^2)``;
 gauss: ``-t^2 / 2``), the rules' log strengths as one product with the rule incidence (the
 sign and the gauss factor folded in), the softmax over the rules and the weighted sum of the
-rule outputs: 12 ops for any ``S`` and ``C``.  The arithmetic is that of ``ANFIS.forward`` up to
+rule outputs: 13 ops for any ``S`` and ``C``.  The arithmetic is that of ``ANFIS.forward`` up to
 rounding (``x / a - c / a`` for ``(x - c) / a``, the consequent's sum in another order):
 ``tests/training/test_flat_bank.py`` holds them to 1e-12 in float64.
 
@@ -142,9 +142,11 @@ class FlatBank(nn.Module):
         n = features.size(0)
         if not self.folded:
             x = torch.mm(features, self.projection).index_select(1, self.columns).view(n, self.n_systems, -1)
-            return torch.addmm(self.bank(x), features, self.passthrough)  # (B, S)
+            return self.bank(x) + torch.mm(features, self.passthrough)  # (B, S)
         s = self.n_systems
-        t, f = torch.addmm(self.bias, features, self.weight).split([self.n_mf_cols, s * self.n_rules], 1)
+        # mm, then add: TorchScript decomposes addmm so (its DecomposeOps pass), and MKL's fused bias rounds
+        # differently on some CPUs (AVX2): eager and scripted planners then differ in the last bit
+        t, f = (torch.mm(features, self.weight) + self.bias).split([self.n_mf_cols, s * self.n_rules], 1)
         if self.gbell:  # the floor of t^2 and the softplus threshold as GBellMF.log_grades
             g = torch.nn.functional.softplus(torch.xlogy(self.b, torch.square(t).clamp_min(1e-30)), 1.0, 30.0)
         else:

@@ -27,6 +27,11 @@ def _compose(overrides):
         return compose(config_name="train", overrides=overrides, return_hydra_config=True)
 
 
+def _plugin(name, extra):
+    """Skip unless the Hydra plugin ``name`` (an optional extra of the project) is installed."""
+    pytest.importorskip(f"hydra_plugins.{name}", reason=f"needs the {name} plugin: pip install -e '.[{extra}]'")
+
+
 def _job(sweep, number, overrides, objective, status="completed", lr=None):
     d = sweep / str(number)
     (d / ".hydra").mkdir(parents=True)
@@ -67,6 +72,7 @@ def test_no_completed_trial_gives_no_best(tmp_path):
 
 
 def test_search_optuna_config_minimises_the_validation_objective():
+    _plugin("hydra_optuna_sweeper", "sweep")
     cfg = _compose(["search=optuna"])
     sw = cfg.hydra.sweeper
     assert sw._target_.endswith("OptunaSweeper") and sw.direction == "minimize"
@@ -77,6 +83,8 @@ def test_search_optuna_config_minimises_the_validation_objective():
 
 
 def test_multirun_checks_refuse_what_would_mislead():
+    _plugin("hydra_optuna_sweeper", "sweep")
+    _plugin("hydra_submitit_launcher", "cluster")
     plain = _compose(["hydra/sweeper=optuna"])
     with pytest.raises(ValueError, match="expected a search space for the Optuna sweeper, got none"):
         check_multirun(plain)
@@ -97,6 +105,7 @@ def test_multirun_checks_refuse_what_would_mislead():
     ("slurm", "SlurmLauncher"), ("slurm_local", "LocalLauncher"), ("ray_local", "RayLauncher"),
 ])
 def test_launcher_configs_compose(launcher, target):
+    _plugin("hydra_submitit_launcher" if launcher.startswith("slurm") else "hydra_ray_launcher", "cluster")
     hc = _compose([f"hydra/launcher={launcher}"]).hydra.launcher
     assert hc._target_.endswith(target)
     if launcher.startswith("slurm"):  # the same job resources on the cluster and here
@@ -119,6 +128,8 @@ def _train_multirun(tmp_path, cache, *overrides, timeout=900):
 @pytest.mark.slow
 def test_optuna_search_on_submitit_local_runs_two_jobs(tmp_path, smoke_cache):
     """2 Optuna trials as 2 parallel submitit jobs (the slurm config's jobs, run as local processes)."""
+    _plugin("hydra_optuna_sweeper", "sweep")
+    _plugin("hydra_submitit_launcher", "cluster")
     sweep, proc = _train_multirun(tmp_path, smoke_cache, "search=optuna", "hydra.sweeper.n_trials=2", "hydra.sweeper.n_jobs=2",
                                   "hydra/launcher=slurm_local", "model.n_mfs=2")
     trials = read_trials(sweep)
