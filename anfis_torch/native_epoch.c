@@ -55,6 +55,12 @@ float logf(float);
 #define ANFIS_O3
 #endif
 
+#ifdef __AVX512F__
+#define ANFIS_VBYTES 64
+#else
+#define ANFIS_VBYTES 32
+#endif
+
 #define ANFIS_CAT_(a, b) a##_##b
 #define ANFIS_CAT(a, b) ANFIS_CAT_(a, b)
 
@@ -98,11 +104,15 @@ static inline double anfis_exp(double x) {
     p = fma(p, r, 0.5);
     p = fma(p, r * r, r); /* e^r - 1 = r + r^2 (1/2 + r/6 + ...) */
     p = p + 1.0;
-    long long n1 = n >> 1, n2 = n - n1;
+    /* n1 = floor(n / 2) by a logical shift of n + 2048 (n lies in [-1083, 1083]): AVX2 has no packed
+     * arithmetic shift of int64, and n >> 1 kept this loop scalar there */
+    long long n1 = (long long)(((unsigned long long)(n + 2048)) >> 1) - 1024, n2 = n - n1;
     double s1 = anfis_asdouble((unsigned long long)(n1 + 1023) << 52);
     double s2 = anfis_asdouble((unsigned long long)(n2 + 1023) << 52);
     double e = p * s1 * s2;
-    return x == x ? e : x;
+    /* nan passes through, as a mask on the bits (the select x == x ? e : x kept the loop scalar on AVX2) */
+    unsigned long long keep = -(unsigned long long)(x == x);
+    return anfis_asdouble((anfis_asuint(e) & keep) | (anfis_asuint(x) & ~keep));
 }
 
 /* log x for x > 0 (fdlibm's e_log.c without branches): x = 2^k m, m in [sqrt(2)/2, sqrt(2)),
@@ -125,7 +135,9 @@ static inline double anfis_log(double x) {
     double t2 = z * fma(w, fma(w, fma(w, lg7, lg5), lg3), lg1);
     double R = t2 + t1;
     double hfsq = 0.5 * f * f;
-    double dk = (double)k;
+    /* (double)k without a conversion instruction (AVX2 has no packed int64 -> double: the cast kept
+     * this loop scalar there): k added to the mantissa of 1.5 * 2^52, then 1.5 * 2^52 subtracted */
+    double dk = anfis_asdouble(anfis_asuint(0x1.8p52) + (unsigned long long)k) - 0x1.8p52;
     double l = dk * ln2_hi - ((hfsq - (s * (hfsq + R) + dk * ln2_lo)) - f);
     /* x itself where x is inf or nan, as a mask on the bits (a select here split the loop) */
     unsigned long long keep = -(unsigned long long)(x < __builtin_inf());

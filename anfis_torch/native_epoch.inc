@@ -3,9 +3,10 @@
  * Buffers of a block are rows of BT samples: row k of a (K, BT) buffer starts at k * BT. */
 
 #define F(name) ANFIS_CAT(name, TSFX)
-/* one vector of the Gram product's register tile (64 bytes: 16 floats or 8 doubles) */
-typedef REAL F(vec) __attribute__((vector_size(64)));
-#define VW ((int)(64 / sizeof(REAL)))
+/* one vector of the Gram product's register tile: one machine register (ANFIS_VBYTES, 64 bytes
+ * with AVX-512, else 32) */
+typedef REAL F(vec) __attribute__((vector_size(ANFIS_VBYTES)));
+#define VW ((int)(ANFIS_VBYTES / sizeof(REAL)))
 
 /* inputs xb (D, BT) and targets yb (BT,) of samples n0 .. n0 + nb - 1 of one system; the rest
  * of the block repeats the last sample (finite values, masked out by the callers) */
@@ -162,7 +163,7 @@ static void F(regressors)(int D, int P, const REAL *xb, const REAL *mid, const R
  * each strength pair u and regressor pair j, the block's products pairs[u] * cols[j] summed in
  * VW lanes (the vector runs over the samples), in REAL, then added to the float64 lanes (the
  * caller sums the lanes once per system).  Register tiles of 3 rows times 4 columns (12
- * independent FMA chains, 7 loads per 12 FMAs; then 3 x 1, 1 x 4, 1 x 1); nothing is transposed
+ * independent FMA chains, 7 loads per 12 FMAs; then 3 x 2, 3 x 1, 1 x 4, 1 x 1); nothing is transposed
  * and nothing padded.  The samples of a block past its end must have zero cols. */
 #define GRAM_ACC(k, l) F(vec) a##k##l = {0}
 #define GRAM_LD(v, src) F(vec) v; memcpy(&v, (src) + b, sizeof v)
@@ -193,6 +194,15 @@ ANFIS_FMA static void F(gram_block)(long U, int NC, const REAL *pairs, const REA
             GRAM_OUT(0, 0); GRAM_OUT(0, 1); GRAM_OUT(0, 2); GRAM_OUT(0, 3);
             GRAM_OUT(1, 0); GRAM_OUT(1, 1); GRAM_OUT(1, 2); GRAM_OUT(1, 3);
             GRAM_OUT(2, 0); GRAM_OUT(2, 1); GRAM_OUT(2, 2); GRAM_OUT(2, 3);
+        }
+        for (; j + 2 <= NC; j += 2) { /* 6 chains: 3 (the 3 x 1 tile) waited on the FMA latency */
+            const REAL *c0 = cols + (long)j * BT, *c1 = c0 + BT;
+            GRAM_ACC(0, 0); GRAM_ACC(0, 1); GRAM_ACC(1, 0); GRAM_ACC(1, 1); GRAM_ACC(2, 0); GRAM_ACC(2, 1);
+            for (int b = 0; b < BT; b += VW) {
+                GRAM_LD(x0, p0); GRAM_LD(x1, p1); GRAM_LD(x2, p2); GRAM_LD(y0, c0); GRAM_LD(y1, c1);
+                a00 += x0 * y0; a01 += x0 * y1; a10 += x1 * y0; a11 += x1 * y1; a20 += x2 * y0; a21 += x2 * y1;
+            }
+            GRAM_OUT(0, 0); GRAM_OUT(0, 1); GRAM_OUT(1, 0); GRAM_OUT(1, 1); GRAM_OUT(2, 0); GRAM_OUT(2, 1);
         }
         for (; j < NC; j++) {
             const REAL *c0 = cols + (long)j * BT;
@@ -316,19 +326,22 @@ int F(anfis_gram)(int S, int D, int M, int P, long N, const REAL *x, const REAL 
             }
             F(chain)(D, Q, pn, buf0, buf1, pairs);
             F(regressors)(D, P, xb, mid + (long)s * D, half + (long)s * D, xr);
-            { /* x'_p x'_q (p <= q), then x'_p y; zero past the block's end */
+            { /* x'_p x'_q (p <= q), then x'_p y; zero past the block's end (in a loop of its own: the
+               * select b < nb ? ... : 0 in the products' loop kept it scalar) */
                 int j = 0;
                 for (int p = 0; p < P; p++)
                     for (int q = p; q < P; q++, j++) {
                         const REAL *xp = xr + p * BT, *xq = xr + q * BT;
                         REAL *o = cols + (long)j * BT;
-                        for (int b = 0; b < BT; b++) o[b] = b < nb ? xp[b] * xq[b] : (REAL)0;
+                        for (int b = 0; b < BT; b++) o[b] = xp[b] * xq[b];
                     }
                 for (int p = 0; p < P; p++, j++) {
                     const REAL *xp = xr + p * BT;
                     REAL *o = cols + (long)j * BT;
-                    for (int b = 0; b < BT; b++) o[b] = b < nb ? xp[b] * yb[b] : (REAL)0;
+                    for (int b = 0; b < BT; b++) o[b] = xp[b] * yb[b];
                 }
+                if (nb < BT)
+                    for (int k = 0; k < NP; k++) memset(cols + (long)k * BT + nb, 0, sizeof(REAL) * (BT - nb));
             }
             F(gram_block)(U, NP, pairs, cols, acc);
         }
@@ -399,7 +412,8 @@ ANFIS_O3 int F(anfis_backward)(int S, int D, int M, int P, long N, const REAL *x
             for (int b = 0; b < BT; b++) yhat[b] = wf[b];
             for (long r = 1; r < R; r++)
                 for (int b = 0; b < BT; b++) yhat[b] += wf[r * BT + b];
-            for (int b = 0; b < BT; b++) e2[b] = b < nb ? (yhat[b] - yb[b]) * (REAL)2 : (REAL)0;
+            for (int b = 0; b < BT; b++) e2[b] = (yhat[b] - yb[b]) * (REAL)2;
+            if (nb < BT) memset(e2 + nb, 0, sizeof(REAL) * (BT - nb)); /* (a select in the loop: scalar) */
             F(dot_block)(e2, e2, sse_lanes);
             /* d SSE / d log mu[d, m] = 2 e (sum of wf over the rules holding (d, m) - nu yhat) */
             memset(gs, 0, sizeof(REAL) * DM * BT);
