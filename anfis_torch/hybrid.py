@@ -461,8 +461,9 @@ def fit_hybrid(
             (default ``None``: where the bank has one, i.e. gbell or gauss MFs);
             ``False`` uses autograd (the reference the kernel is tested against).
         threads: torch intra-op threads during the fit (restored after); ``None``:
-            :func:`anfis_torch.threads.training_threads` (the process setting, or 1
-            thread where OpenMP spins, which stalls on a shared machine).
+            :func:`anfis_torch.threads.training_threads` (the process setting capped at the
+            free cores and at the bank's systems, or 1 thread where OpenMP spins, which
+            stalls on a shared machine).
         distributed: data-parallel over the default ``torch.distributed`` process group:
             each process passes its own shard of the data (any sizes, chunk sources
             too), calls ``fit_hybrid`` with the same settings, and gets the parameters
@@ -480,7 +481,7 @@ def fit_hybrid(
     in-memory fit of the same samples (to rounding).  Where the training kernel
     applies, each chunk is split further into cache-sized pieces.
     """
-    with intra_op_threads(training_threads(threads)):
+    with intra_op_threads(training_threads(threads, systems=model.n_systems)):
         return _fit_hybrid(model, x, y, epochs=epochs, optimizer=optimizer, lr=lr, scaled=scaled,
                            x_val=x_val, y_val=y_val, batch_size=batch_size, fused_limit=fused_limit,
                            solver=solver, ridge=ridge, restore=restore, error_goal=error_goal, init=init,

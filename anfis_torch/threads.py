@@ -23,7 +23,9 @@ torch``).  So:
   otherwise the process setting (``torch.get_num_threads()``) capped at the
   cores that other processes leave free when the fit starts
   (:func:`free_cores`): beside processes that keep every core busy, a second
-  thread only adds wake-ups (measured 10 to 20 % slower);
+  thread only adds wake-ups (measured 10 to 20 % slower); and at the bank's number of
+  systems, which the kernels split an epoch over (a single system's fit ran 13-32 %
+  slower on 2 threads);
 * :func:`intra_op_threads` applies a count for the duration of a fit.
 
 Where torch must be imported first, set ``OMP_WAIT_POLICY=PASSIVE`` in the
@@ -92,18 +94,26 @@ def free_cores() -> int:
     return max(1, _cores() - int(round(others)))
 
 
-def training_threads(requested: Optional[int] = None) -> int:
+def training_threads(requested: Optional[int] = None, systems: Optional[int] = None) -> int:
     """Intra-op threads for a fit: ``requested`` if given (>= 1); else 1 when OpenMP spins,
-    and otherwise ``torch.get_num_threads()`` capped at :func:`free_cores`."""
+    and otherwise ``torch.get_num_threads()`` capped at :func:`free_cores` and at ``systems``
+    (the bank's S, where given): the training kernels split an epoch over the systems, and a
+    single system's fit gains nothing from a second thread but its wake-ups (measured on the
+    paper's data, 10 epochs, 2 cores: S = 1 13 % (native kernel) and 32 % (torch kernel)
+    slower on 2 threads, S = 2 the same, S = 21 12-33 % faster)."""
     if requested is not None:
         if int(requested) < 1:
             raise ValueError(f"expected threads >= 1 or None, got {requested}")
         return int(requested)
+    if systems is not None and int(systems) < 1:
+        raise ValueError(f"expected systems >= 1 or None, got {systems}")
     import torch
 
     if not openmp_waits_passively():
         return 1
     n = torch.get_num_threads()
+    if systems is not None:
+        n = min(n, int(systems))
     return n if n == 1 else min(n, free_cores())
 
 

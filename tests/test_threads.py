@@ -31,6 +31,11 @@ def test_default_threads_leave_busy_cores_alone(monkeypatch):
         for others, want in ((0.0, 4), (1.0, 3), (3.0, 1), (9.0, 1)):
             monkeypatch.setattr(threads, "_runnable_others", lambda o=others: o)
             assert free_cores() == max(1, 4 - int(others)) and training_threads() == want
+            # the kernels split an epoch over the systems: no more threads than systems
+            assert training_threads(systems=1) == 1 and training_threads(systems=2) == min(2, want)
+            assert training_threads(systems=64) == want
+        with pytest.raises(ValueError, match="expected systems >= 1 or None, got 0"):
+            training_threads(systems=0)
         monkeypatch.setattr(threads, "_ENV_AT_LOAD", {})  # spinning: one thread whatever is free
         monkeypatch.setattr(threads, "_runnable_others", lambda: 0.0)
         assert training_threads() == 1
@@ -66,3 +71,22 @@ def test_requested_threads_win_and_are_restored(monkeypatch):
     fit_hybrid(ANFIS(1, 2, 2, dtype=torch.float64), x, x.sum(1, keepdim=True), epochs=2, progress=False,
                threads=before + 1)
     assert seen == [before + 1] * 2 and torch.get_num_threads() == before
+
+
+def test_a_single_system_fits_on_one_thread_by_default(monkeypatch):
+    """threads=None: no more threads than the bank has systems (the kernels split over them)."""
+    from anfis_torch.hybrid import HybridLearner
+
+    monkeypatch.setattr(threads, "_ENV_AT_LOAD", {"OMP_WAIT_POLICY": "PASSIVE"})
+    monkeypatch.setattr(threads, "free_cores", lambda: 2)
+    seen = []
+    record = HybridLearner.record
+    monkeypatch.setattr(HybridLearner, "record", lambda self, *a, **k: (seen.append(torch.get_num_threads()),
+                                                                         record(self, *a, **k)))
+    x = torch.rand(50, 2, dtype=torch.float64)
+    with intra_op_threads(2):
+        fit_hybrid(ANFIS(1, 2, 2, dtype=torch.float64), x, x.sum(1, keepdim=True), epochs=1, progress=False)
+        fit_hybrid(ANFIS(3, 2, 2, dtype=torch.float64), x, x.sum(1, keepdim=True).expand(-1, 3), epochs=1,
+                   progress=False)
+        assert torch.get_num_threads() == 2
+    assert seen == [1, 2]
