@@ -55,6 +55,33 @@ def test_full_dataset_counts_and_stop_reasons(full: Dataset):
     assert full.metadata["counts"]["total"] == len(full)
 
 
+def test_z_grasps_draw_their_own_spread(hand: AllegroHand):
+    """Grasps for Z sequences map the same random numbers to spread_deg_z; X and Y grasps are unchanged."""
+    from anfis_torch.data import GraspSamplerSettings, sample_grasps
+    from anfis_torch.planning import AnalyticalPlanner
+
+    planner, spec = AnalyticalPlanner(hand), DEFAULT_OBJECTS[0]
+    axes = [0, 1, 2, 2]
+
+    def draw(settings=GraspSamplerSettings(), axes=axes):
+        return sample_grasps(hand, planner, spec, 4, torch.Generator().manual_seed(3), settings, axes=axes)
+
+    plain, by_axis = draw(axes=None), draw()
+    assert bool(by_axis.found.all())
+    torch.testing.assert_close(by_axis.p[:2], plain.p[:2], rtol=0, atol=0)
+    assert float((by_axis.p[2:] - plain.p[2:]).abs().max()) > 5e-3
+    # the index contact's angle off the object's +z lies in the Z range (object frame)
+    local = torch.matmul((by_axis.contact - by_axis.centre[:, None])[:, 0:1], by_axis.rot)[:, 0]  # (B, 3)
+    off_z = torch.rad2deg(torch.atan2(local[:, 1], local[:, 2]))
+    lo, hi = GraspSamplerSettings().spread_deg_z
+    assert bool(((off_z[2:] > lo - 12) & (off_z[2:] < hi + 12)).all()), off_z  # (tilt and surface shape bend it)
+    assert bool((off_z[:2] < GraspSamplerSettings().spread_deg[1] + 12).all()), off_z
+    same = GraspSamplerSettings(spread_deg_z=GraspSamplerSettings().spread_deg)
+    torch.testing.assert_close(draw(same).p, plain.p, rtol=0, atol=0)
+    with pytest.raises(ValueError, match=r"expected axes of 4 values in \(0, 1, 2\), got \[0, 1, 3, 2\]"):
+        draw(axes=[0, 1, 3, 2])
+
+
 def test_samples_chain_and_match_kinematics(hand: AllegroHand, full: Dataset):
     for rows in full.runs()[:40]:
         assert np.array_equal(full.step[rows], np.arange(len(rows)))

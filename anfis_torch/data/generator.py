@@ -94,12 +94,13 @@ def _generate(settings: GeneratorSettings, seed: int, hand: AllegroHand, progres
     p0, q0, centre, rot, seq_object, seq_axis = [], [], [], [], [], []
     for oid, spec in enumerate(settings.objects):
         gen = torch.Generator().manual_seed(int(seed) * 1_000_003 + oid)
-        g = sample_grasps(hand, planner, spec, 3 * spa, gen, settings.grasps)
+        g = sample_grasps(hand, planner, spec, 3 * spa, gen, settings.grasps, axes=[a for a in range(3) for _ in range(spa)])
         if not bool(g.found.all()):
             bad = (~g.found).nonzero()[:, 0].tolist()
             raise RuntimeError(
                 f"expected a feasible initial grasp for every sequence of {spec.name!r}, "
-                f"got none among {settings.grasps.candidates} candidates for grasps {bad}; raise candidates"
+                f"got none among {settings.grasps.rounds} x {settings.grasps.candidates} candidates for grasps {bad}; "
+                "raise candidates or rounds"
             )
         p0.append(g.p), q0.append(g.q), centre.append(g.centre), rot.append(g.rot)
         seq_object += [oid] * (3 * spa)

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
+from typing import Sequence
 
 import torch
 
@@ -123,17 +124,26 @@ class GraspSamplerSettings:
         centre_jitter: half-range of the uniform object-centre offset per palm axis (m).
         rpy_jitter_deg: half-range of the uniform orientation offset per angle (deg).
         spread_deg: range of the angle of the index/middle contacts off the object's +z (deg).
+        spread_deg_z: the same for the grasps of Z-axis sequences.  A pinch along Z spins every
+            contact about its normal when the object turns about Z, and a contact that spins
+            slides in torsion (docs/physics.md, "Why the object lags about Z"); contacts further
+            round the object's side roll instead.  The analytical planner's Z plans in MuJoCo
+            (5 grasps x 2 senses per object, mu = 1): object / commanded 0.71-0.92 with the
+            X/Y spread, 0.93-1.00 with this one (docs/physics.md, "Z grasps").
         thumb_deg: range of the thumb contact's tilt from -z toward +y (deg).
         tilt_deg: half-range of each contact's tilt toward +x (deg).
         candidates: grasps drawn per requested grasp; the first feasible one is kept.
+        rounds: how many times a grasp with no feasible candidate draws ``candidates`` more.
     """
 
     centre_jitter: float = 0.008
     rpy_jitter_deg: float = 8.0
     spread_deg: tuple[float, float] = (20.0, 34.0)
+    spread_deg_z: tuple[float, float] = (50.0, 65.0)
     thumb_deg: tuple[float, float] = (0.0, 20.0)
     tilt_deg: float = 10.0
     candidates: int = 24
+    rounds: int = 4
 
 
 @dataclass(frozen=True)
@@ -166,28 +176,63 @@ def sample_grasps(
     n: int,
     generator: torch.Generator,
     settings: GraspSamplerSettings = GraspSamplerSettings(),
+    axes: Sequence[int] | None = None,
 ) -> Grasps:
     """Draw ``n`` feasible tripod grasps of ``spec`` (deterministic for a generator state).
 
     A candidate is feasible when the IK reaches all three tip centres and the planner's
     checks pass at the grasp (joint margin, the friction cone of the object about the
-    squeeze direction, the contacts on the fingertips' rubber, distances, palm).
+    squeeze direction, the contacts on the fingertips' rubber, distances, palm).  Each
+    grasp takes the first feasible of its ``settings.candidates``; grasps with none draw
+    that many again (the generator continues), up to ``settings.rounds`` times, so the
+    grasps found in the first round do not depend on the rest.
 
     Args:
         hand: hand model; planner: supplies the checks; spec: the object; n: grasps wanted;
         generator: CPU torch generator; settings: the variation.
+        axes: ``(n,)`` the axis (0, 1, 2) each grasp is for: grasps for Z draw the index/middle
+            spread from ``settings.spread_deg_z`` (the same random numbers, mapped to that range);
+            default ``None``: every grasp from ``settings.spread_deg``.
 
     Returns:
         Grasps with B = n.
     """
+    is_z = torch.zeros(n, dtype=torch.bool)
+    if axes is not None:
+        ax = torch.as_tensor(list(axes), dtype=torch.int64)
+        if tuple(ax.shape) != (n,) or bool(((ax < 0) | (ax > 2)).any()):
+            raise ValueError(f"expected axes of {n} values in (0, 1, 2), got {list(axes)}")
+        is_z = ax == 2
+    out = _draw_grasps(hand, planner, spec, is_z, generator, settings)
+    for _ in range(settings.rounds - 1):
+        missing = (~out.found).nonzero()[:, 0]
+        if missing.numel() == 0:
+            break
+        more = _draw_grasps(hand, planner, spec, is_z[missing], generator, settings)
+        take = missing[more.found]
+        fields = {f: getattr(out, f).clone() for f in ("p", "q", "contact", "centre", "rot", "found")}
+        for f, v in fields.items():
+            v[take] = getattr(more, f)[more.found]
+        out = Grasps(**fields)
+    return out
+
+
+def _draw_grasps(hand: AllegroHand, planner: AnalyticalPlanner, spec: ObjectSpec, is_z: torch.Tensor,
+                 generator: torch.Generator, settings: GraspSamplerSettings) -> Grasps:
+    """One round of :func:`sample_grasps`: ``settings.candidates`` per grasp, ``is_z (n,)`` the Z grasps."""
     dt = hand.dtype
+    n = int(is_z.numel())
     c = settings.candidates
     m = n * c
     deg = math.pi / 180.0
     centre = torch.tensor(spec.centre, dtype=dt) + _uniform(generator, (m, 3), -1, 1, dt) * settings.centre_jitter
     rpy = (torch.tensor(spec.rpy, dtype=dt) + _uniform(generator, (m, 3), -1, 1, dt) * settings.rpy_jitter_deg) * deg
     rot = rpy_matrix(rpy)  # (M, 3, 3)
-    spread = _uniform(generator, (m,), *settings.spread_deg, dt) * deg
+    u = torch.rand((m,), generator=generator, dtype=dt)  # (as _uniform draws it)
+    z = is_z.repeat_interleave(c)  # (M,): grasp i owns candidates i c .. i c + c - 1
+    lo, hi = (torch.where(z, torch.tensor(vz, dtype=dt), torch.tensor(v, dtype=dt))
+              for vz, v in zip(settings.spread_deg_z, settings.spread_deg))
+    spread = (lo + (hi - lo) * u) * deg
     thumb = _uniform(generator, (m,), *settings.thumb_deg, dt) * deg
     tilt = _uniform(generator, (m, 3), -1, 1, dt) * settings.tilt_deg * deg
     # palm-frame contact directions: f1 index (+y, +z), f2 thumb (-z, toward +y), f3 middle (-y, +z)

@@ -54,6 +54,15 @@ def _is_int(v) -> bool:
     return isinstance(v, int) and not isinstance(v, bool)
 
 
+#: the banks of one fingertip's joints and contact normals (``model.ik_n_mfs``)
+FINGERTIP_BANKS = ("ik", "normal")
+
+
+def _mf_counts(n_mfs: Any) -> Union[int, List[int]]:
+    """A config's MF count as ANFIS takes it: an int, or a list of ints (Hydra's ListConfig too)."""
+    return int(n_mfs) if _is_int(n_mfs) else [int(m) for m in n_mfs]
+
+
 class HybridANFISModule(L.LightningModule):
     """Banks of ANFIS systems trained by the hybrid rule under Lightning.
 
@@ -61,6 +70,10 @@ class HybridANFISModule(L.LightningModule):
         n_mfs, mf, order: structure of every system (paper: 2 gbell MFs, first order);
             ``n_mfs`` may be a list (MFs per input); ``mf=None``: gbell on a grid, gauss on
             a scatter base (MATLAB's defaults).
+        ik_n_mfs: a grid's MFs per input for the IK and contact-normal banks, the maps of one
+            fingertip that the rotation does not shape (``None``: ``n_mfs``; a scatter
+            partition ignores it, as it does ``n_mfs``).  They stay one
+            structure, so that the planner evaluates them in one stacked call.
         partition: ``"grid"``, ``"subclust"`` or ``"fcm"`` (scatter bases, one rule per
             cluster of ``[x, y]``: MATLAB ``genfis2`` / ``genfis3``); ``n_rules``: their rule
             count (``subclust`` with ``None``: MATLAB's own count per system);
@@ -86,7 +99,8 @@ class HybridANFISModule(L.LightningModule):
                  solver: str = "cholesky", pp_ridge: float = 0.1, pp_solver: str = "pooled",
                  restore: str = "best", select_on: str = "train",
                  dtype: str = "float64", partition: str = "grid", n_rules: Optional[int] = None,
-                 subclust: Optional[Mapping[str, Any]] = None, fcm: Optional[Mapping[str, Any]] = None) -> None:
+                 subclust: Optional[Mapping[str, Any]] = None, fcm: Optional[Mapping[str, Any]] = None,
+                 ik_n_mfs: Union[None, int, Sequence[int]] = None) -> None:
         super().__init__()
         if partition not in ("grid", "subclust", "fcm"):
             raise ValueError(f"expected model.partition 'grid', 'subclust' or 'fcm', got {partition!r}")
@@ -95,6 +109,11 @@ class HybridANFISModule(L.LightningModule):
         if partition == "grid" and (not counts or not all(_is_int(m) and m >= 2 for m in counts)):
             raise ValueError(f"expected model.n_mfs an integer >= 2 (or a list of them, one per input: the grid "
                              f"initialisation spreads n_mfs centres over each input's range), got {n_mfs!r}")
+        if ik_n_mfs is not None:
+            ik_counts = [ik_n_mfs] if _is_int(ik_n_mfs) else list(ik_n_mfs) if isinstance(ik_n_mfs, Sequence) and \
+                not isinstance(ik_n_mfs, str) else None
+            if partition == "grid" and not ik_counts or not all(_is_int(m) and m >= 2 for m in ik_counts):
+                raise ValueError(f"expected model.ik_n_mfs null, an integer >= 2 or a list of them, got {ik_n_mfs!r}")
         if n_rules is not None and (not _is_int(n_rules) or n_rules < 1):
             raise ValueError(f"expected model.n_rules an integer >= 1 or null, got {n_rules!r}")
         if partition == "fcm" and n_rules is None:
@@ -145,13 +164,21 @@ class HybridANFISModule(L.LightningModule):
         opts = hp.get(part) if part in ("subclust", "fcm") else None
         kw: Dict[str, Any] = {"mf": hp.mf, "order": hp.order, "dtype": self.torch_dtype, "partition": part}
         if part == "grid":
-            kw["n_mfs"] = hp.n_mfs if _is_int(hp.n_mfs) else [int(m) for m in hp.n_mfs]
+            kw["n_mfs"] = _mf_counts(hp.n_mfs)
         else:
             kw["n_rules"] = hp.n_rules
             # plain values (Hydra hands over DictConfig / ListConfig)
             kw["cluster_options"] = {k: (list(v) if isinstance(v, Sequence) and not isinstance(v, str) else v)
                                      for k, v in dict(opts).items()} if opts else None
         return kw
+
+    def _kwargs_of(self, name: str, kw: Dict[str, Any]) -> Dict[str, Any]:
+        """The bank keywords of bank ``name``: :meth:`_bank_kwargs` with ``ik_n_mfs`` for the IK and
+        normal banks."""
+        ik = self.hparams.get("ik_n_mfs")
+        if ik is None or name not in FINGERTIP_BANKS or kw["partition"] != "grid":
+            return kw
+        return {**kw, "n_mfs": _mf_counts(ik)}
 
     def build(self, layout: Dict[str, tuple]) -> None:
         """Create the banks: ``layout[name] = (S, D, system_names)``.
@@ -166,8 +193,10 @@ class HybridANFISModule(L.LightningModule):
         kw = self._bank_kwargs()
         for name, (s, d, _) in layout.items():
             if kw["partition"] == "grid":
-                counts = mf_counts_of(d, kw["n_mfs"])
-                r, what = math.prod(counts), f"model.n_mfs = {hp.n_mfs}"
+                counts = mf_counts_of(d, self._kwargs_of(name, kw)["n_mfs"])
+                ik = hp.get("ik_n_mfs")
+                r, what = math.prod(counts), (f"model.ik_n_mfs = {ik}" if ik is not None and name in FINGERTIP_BANKS
+                                              else f"model.n_mfs = {hp.n_mfs}")
             elif kw["n_rules"] is not None:
                 r, what = kw["n_rules"], f"model.n_rules = {kw['n_rules']}"
             else:
@@ -182,7 +211,7 @@ class HybridANFISModule(L.LightningModule):
         self._layout = dict(layout)
         for name, (s, d, names) in layout.items():
             if kw["partition"] != "subclust" or kw.get("n_rules") is not None:
-                self.banks[name] = ANFIS(s, d, **kw)
+                self.banks[name] = ANFIS(s, d, **self._kwargs_of(name, kw))
             self.system_names[name] = list(names)
 
     def init_from_data(self, train_x: Dict[str, Tensor], train_y: Optional[Dict[str, Tensor]] = None) -> None:
@@ -201,11 +230,15 @@ class HybridANFISModule(L.LightningModule):
 
     def structure(self) -> Dict[str, Any]:
         """The rule base of the banks, for the run report: ``partition``, ``mf``, ``n_mfs`` (a count,
-        a list per input, or a phrase for a clustered base) and ``rules`` (the most of any bank)."""
+        a list per input, or a phrase for a clustered base; the PP banks'), ``rules`` (the most of any
+        bank) and ``ik_n_mfs`` / ``ik_rules`` (the IK and normal banks')."""
         ik = self.banks["ik"]
+        pp = next((b for n, b in self.banks.items() if n not in FINGERTIP_BANKS), ik)
         rules = max(b.n_rules for b in self.banks.values())
-        n_mfs = f"{rules} (one per rule, {ik.partition})" if ik.is_scatter else ik.config()["n_mfs"]
-        return {"partition": ik.partition, "mf": ik.mf_type, "n_mfs": n_mfs, "rules": rules}
+        n_mfs = f"{rules} (one per rule, {ik.partition})" if ik.is_scatter else pp.config()["n_mfs"]
+        ik_mfs = f"{ik.n_rules} (one per rule, {ik.partition})" if ik.is_scatter else ik.config()["n_mfs"]
+        return {"partition": ik.partition, "mf": ik.mf_type, "n_mfs": n_mfs, "rules": rules,
+                "ik_n_mfs": ik_mfs, "ik_rules": ik.n_rules}
 
     def configure_optimizers(self):
         """None: the hybrid rule updates the parameters itself (manual optimisation); the

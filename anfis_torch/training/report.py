@@ -28,9 +28,11 @@ def write_report_md(report: dict, path: Path) -> None:
         f"{sp['n_train']} samples ({sp['n_fit']} fitted; validation data: {sp['validation']}). "
         f"Training time {report['train_seconds']:.1f} s.",
         "",
-        "Model: {n_mfs} {mf} MFs per input, {rules} rules, order {order}, premises by {optimizer}, {epochs} "
-        "epochs; PP inputs in the {pp_frame} frame{res}.".format(
-            **report["model"], res=", displacement targets" if report["model"]["pp_residual"] else ""),
+        "Model: {n_mfs} {mf} MFs per input ({ik}), {rules} rules at most, order {order}, premises by {optimizer}, "
+        "{epochs} epochs; PP inputs in the {pp_frame} frame{res}.".format(
+            **report["model"], res=", displacement targets" if report["model"]["pp_residual"] else "",
+            ik=(f"IK and normal banks {report['model']['ik_n_mfs']}" if "ik_n_mfs" in report["model"]
+                and report["model"]["ik_n_mfs"] != report["model"]["n_mfs"] else "every bank")),
         "",
         "## One-step errors on the held-out object (paper Table 3 form)",
         "",

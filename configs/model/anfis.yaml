@@ -2,6 +2,7 @@
 _target_: anfis_torch.training.HybridANFISModule
 partition: grid           # grid | subclust | fcm: the rule base (subclust/fcm: one rule per cluster of [x, y])
 n_mfs: 2                  # grid: MFs per input, or one count per input, e.g. [3, 3, 2]
+ik_n_mfs: 3               # grid: the IK and contact-normal banks' MFs per input (null: n_mfs); README "The data set"
 n_rules: null             # subclust/fcm: rules per system (subclust null: MATLAB genfis2's own count)
 subclust:                 # MATLAB genfis2 / subclust options (anfis_torch/cluster.py)
   radii: 0.5              # range of influence in the unit box, one value or one per input and the output

@@ -3,7 +3,7 @@
 The two processes are started the way ``torchrun`` starts them (``LOCAL_RANK`` set, the
 process group made before the trainer), by :func:`anfis_torch.distributed.run_local`, and
 each builds the same trainer from ``configs/trainer/ddp.yaml``; the reference is the same
-config on one process (``trainer=default``).  Chunks of 128 samples give the ranks
+config on one process (``trainer=default``).  Chunks of 140 samples give the ranks
 shares of different sizes (``normal``: 4 and 3 chunks) and banks where rank 1 has no
 chunk at all (``pp_x_neg``: one chunk), which must still take part in every sum.
 
@@ -35,7 +35,8 @@ from .conftest import compose_train, fit_module
 
 ROOT = Path(__file__).resolve().parents[2]
 # (data.pp_reversed=false: one PP bank then has a single chunk, which rank 1 goes without)
-OVERRIDES = ["experiment=smoke", "data.chunk=128", "logger=none", "trainer.max_epochs=4", "model.ridge=1e-5",
+CHUNK = 140
+OVERRIDES = ["experiment=smoke", f"data.chunk={CHUNK}", "logger=none", "trainer.max_epochs=4", "model.ridge=1e-5",
              "data.pp_reversed=false"]
 
 
@@ -43,7 +44,7 @@ def _check_shares(cache):
     """The smoke data give the ranks shares of different sizes, and rank 1 no chunk of one bank."""
     dm = instantiate(compose_train(OVERRIDES + [f"run_dir={cache}", f"data.cache_dir={cache}"]).data)
     dm.setup("fit")
-    n = {k: -(-len(x) // 128) for k, (x, _) in dm.arrays["train"].items()}  # chunks per bank
+    n = {k: -(-len(x) // CHUNK) for k, (x, _) in dm.arrays["train"].items()}  # chunks per bank
     assert n["normal"] % 2 == 1 and n["pp_x_neg"] == 1, n  # uneven shares; rank 1 without a chunk
 
 

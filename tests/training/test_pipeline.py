@@ -163,6 +163,7 @@ def test_every_config_instantiates(overrides, tmp_path):
     trainer = instantiate(cfg.trainer, logger=False, enable_checkpointing=False)
     assert trainer.max_epochs == cfg.trainer.max_epochs
     assert module.hparams.n_mfs == cfg.model.n_mfs and dm.test_object == cfg.data.test_object
+    assert module.hparams.ik_n_mfs == cfg.model.ik_n_mfs and dm.ik_jitter_copies == cfg.data.ik_jitter_copies
     if cfg.get("logger"):
         assert instantiate(cfg.logger) is not None
     for cb in cfg.callbacks.values():

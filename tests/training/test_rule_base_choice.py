@@ -35,6 +35,7 @@ def _data(seed=0, n=240):
     (["model.partition=subclust", "model.n_rules=5", "model.subclust.radii=0.3"], "subclust"),
     (["model.partition=fcm", "model.n_rules=4", "model.fcm.seed=2"], "fcm"),
     (["model.n_mfs=[3,2,2]"], "grid"),
+    (["model.n_mfs=[3,2,2]", "model.ik_n_mfs=null"], "grid"),
 ])
 def test_config_builds_the_rule_base(overrides, partition, tmp_path):
     cfg = compose_train(overrides + [f"run_dir={tmp_path}", f"data.cache_dir={tmp_path}"])
@@ -45,8 +46,10 @@ def test_config_builds_the_rule_base(overrides, partition, tmp_path):
     assert set(module.banks) == set(LAYOUT)
     for name, bank in module.banks.items():
         assert bank.partition == partition and bank.n_systems == LAYOUT[name][0]
-        if partition == "grid":
-            assert bank.mf_counts == [3, 2, 2] and bank.mf_type == "gbell"
+        if partition == "grid":  # the IK and normal banks: model.ik_n_mfs (3 by default), else n_mfs
+            ik = cfg.model.ik_n_mfs
+            want = [ik] * 3 if ik is not None and name in ("ik", "normal") else [3, 2, 2]
+            assert bank.mf_counts == want and bank.mf_type == "gbell", (name, bank.mf_counts)
         else:
             assert bank.mf_type == "gauss"
             if cfg.model.n_rules is not None:
@@ -55,6 +58,17 @@ def test_config_builds_the_rule_base(overrides, partition, tmp_path):
         assert max(int(b.rules.active.sum(1).min()) for b in module.banks.values()) >= 2
     report = module.structure()
     assert report["partition"] == partition and report["rules"] == max(b.n_rules for b in module.banks.values())
+    assert report["ik_rules"] == module.banks["ik"].n_rules
+    if partition == "grid":
+        assert report["n_mfs"] == [3, 2, 2] and report["ik_n_mfs"] == module.banks["ik"].config()["n_mfs"]
+
+
+@pytest.mark.parametrize("value", [1, [2, 1, 2], "three"])
+def test_bad_ik_mf_counts_are_refused(value, tmp_path):
+    from anfis_torch.training.module import HybridANFISModule
+
+    with pytest.raises(ValueError, match="expected model.ik_n_mfs null, an integer >= 2 or a list of them"):
+        HybridANFISModule(ik_n_mfs=value)
 
 
 def test_clustered_banks_survive_checkpoints_and_the_planner_file(tmp_path):
