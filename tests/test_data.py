@@ -82,6 +82,23 @@ def test_z_grasps_draw_their_own_spread(hand: AllegroHand):
         draw(axes=[0, 1, 3, 2])
 
 
+def test_grasps_without_a_feasible_candidate_draw_again(hand: AllegroHand):
+    """A grasp with no feasible candidate draws ``candidates`` more, up to ``rounds``; the grasps
+    the first round found stay as they were."""
+    from anfis_torch.data import GraspSamplerSettings, sample_grasps
+    from anfis_torch.planning import AnalyticalPlanner
+
+    planner, spec = AnalyticalPlanner(hand), DEFAULT_OBJECTS[2]
+
+    def draw(rounds):
+        return sample_grasps(hand, planner, spec, 12, torch.Generator().manual_seed(5),
+                             GraspSamplerSettings(candidates=1, rounds=rounds), axes=[2] * 12)
+
+    one, many = draw(1), draw(8)
+    assert 0 < int(one.found.sum()) < int(many.found.sum()), (one.found, many.found)
+    torch.testing.assert_close(many.p[one.found], one.p[one.found], rtol=0, atol=0)
+
+
 def test_samples_chain_and_match_kinematics(hand: AllegroHand, full: Dataset):
     for rows in full.runs()[:40]:
         assert np.array_equal(full.step[rows], np.arange(len(rows)))
