@@ -15,7 +15,7 @@ Shapes: B batch of grasps, F fingers, J joints.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 from typing import Sequence
 
 import torch
@@ -210,10 +210,10 @@ def sample_grasps(
             break
         more = _draw_grasps(hand, planner, spec, is_z[missing], generator, settings)
         take = missing[more.found]
-        fields = {f: getattr(out, f).clone() for f in ("p", "q", "contact", "centre", "rot", "found")}
-        for f, v in fields.items():
-            v[take] = getattr(more, f)[more.found]
-        out = Grasps(**fields)
+        merged = {f.name: getattr(out, f.name).clone() for f in fields(Grasps)}
+        for name, v in merged.items():
+            v[take] = getattr(more, name)[more.found]
+        out = Grasps(**merged)
     return out
 
 

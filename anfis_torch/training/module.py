@@ -58,6 +58,13 @@ def _is_int(v) -> bool:
 FINGERTIP_BANKS = ("ik", "normal")
 
 
+def _valid_mf_counts(n_mfs: Any) -> bool:
+    """Whether ``n_mfs`` is a grid's MF count: an integer >= 2, or a non-empty list of them."""
+    counts = [n_mfs] if _is_int(n_mfs) else list(n_mfs) if isinstance(n_mfs, Sequence) and \
+        not isinstance(n_mfs, str) else None
+    return bool(counts) and all(_is_int(m) and m >= 2 for m in counts)
+
+
 def _mf_counts(n_mfs: Any) -> Union[int, List[int]]:
     """A config's MF count as ANFIS takes it: an int, or a list of ints (Hydra's ListConfig too)."""
     return int(n_mfs) if _is_int(n_mfs) else [int(m) for m in n_mfs]
@@ -104,16 +111,11 @@ class HybridANFISModule(L.LightningModule):
         super().__init__()
         if partition not in ("grid", "subclust", "fcm"):
             raise ValueError(f"expected model.partition 'grid', 'subclust' or 'fcm', got {partition!r}")
-        counts = [n_mfs] if _is_int(n_mfs) else list(n_mfs) if isinstance(n_mfs, Sequence) and \
-            not isinstance(n_mfs, str) else None
-        if partition == "grid" and (not counts or not all(_is_int(m) and m >= 2 for m in counts)):
+        if partition == "grid" and not _valid_mf_counts(n_mfs):
             raise ValueError(f"expected model.n_mfs an integer >= 2 (or a list of them, one per input: the grid "
                              f"initialisation spreads n_mfs centres over each input's range), got {n_mfs!r}")
-        if ik_n_mfs is not None:
-            ik_counts = [ik_n_mfs] if _is_int(ik_n_mfs) else list(ik_n_mfs) if isinstance(ik_n_mfs, Sequence) and \
-                not isinstance(ik_n_mfs, str) else None
-            if partition == "grid" and not ik_counts or not all(_is_int(m) and m >= 2 for m in ik_counts):
-                raise ValueError(f"expected model.ik_n_mfs null, an integer >= 2 or a list of them, got {ik_n_mfs!r}")
+        if partition == "grid" and ik_n_mfs is not None and not _valid_mf_counts(ik_n_mfs):
+            raise ValueError(f"expected model.ik_n_mfs null, an integer >= 2 or a list of them, got {ik_n_mfs!r}")
         if n_rules is not None and (not _is_int(n_rules) or n_rules < 1):
             raise ValueError(f"expected model.n_rules an integer >= 1 or null, got {n_rules!r}")
         if partition == "fcm" and n_rules is None:
@@ -172,13 +174,15 @@ class HybridANFISModule(L.LightningModule):
                                      for k, v in dict(opts).items()} if opts else None
         return kw
 
+    def _mf_key(self, name: str) -> str:
+        """The hyperparameter that sets bank ``name``'s MF counts: ``ik_n_mfs`` for the IK and normal
+        banks where it is given, else ``n_mfs``."""
+        return "ik_n_mfs" if name in FINGERTIP_BANKS and self.hparams.get("ik_n_mfs") is not None else "n_mfs"
+
     def _kwargs_of(self, name: str, kw: Dict[str, Any]) -> Dict[str, Any]:
-        """The bank keywords of bank ``name``: :meth:`_bank_kwargs` with ``ik_n_mfs`` for the IK and
-        normal banks."""
-        ik = self.hparams.get("ik_n_mfs")
-        if ik is None or name not in FINGERTIP_BANKS or kw["partition"] != "grid":
-            return kw
-        return {**kw, "n_mfs": _mf_counts(ik)}
+        """The bank keywords of bank ``name``: :meth:`_bank_kwargs` with its own MF counts (:meth:`_mf_key`)."""
+        key = self._mf_key(name)
+        return kw if key == "n_mfs" or kw["partition"] != "grid" else {**kw, "n_mfs": _mf_counts(self.hparams[key])}
 
     def build(self, layout: Dict[str, tuple]) -> None:
         """Create the banks: ``layout[name] = (S, D, system_names)``.
@@ -193,10 +197,9 @@ class HybridANFISModule(L.LightningModule):
         kw = self._bank_kwargs()
         for name, (s, d, _) in layout.items():
             if kw["partition"] == "grid":
+                key = self._mf_key(name)
                 counts = mf_counts_of(d, self._kwargs_of(name, kw)["n_mfs"])
-                ik = hp.get("ik_n_mfs")
-                r, what = math.prod(counts), (f"model.ik_n_mfs = {ik}" if ik is not None and name in FINGERTIP_BANKS
-                                              else f"model.n_mfs = {hp.n_mfs}")
+                r, what = math.prod(counts), f"model.{key} = {hp[key]}"
             elif kw["n_rules"] is not None:
                 r, what = kw["n_rules"], f"model.n_rules = {kw['n_rules']}"
             else:

@@ -54,6 +54,11 @@ def test_held_grasp_survives_two_seconds_of_gravity(dataset, hand, orientation):
     assert _held(dataset, hand, orientation, per_axis=1, axes=(0, 1)) == []
 
 
+def _known_failures(orientation: str) -> list[str]:
+    """The one start grasp that does not hold (docs/physics.md, "Z grasps"): the cylinder's first Z grasp, palm down."""
+    return ["cylinder seq 25"] if orientation == "palm_down" else []
+
+
 @pytest.mark.parametrize("orientation", sorted(PALM_ORIENTATIONS))
 def test_first_z_grasps_hold_but_the_cylinder_palm_down(dataset, hand, orientation):
     """The first Z grasp of every object (contacts 50-65 deg round the object's side, docs/physics.md
@@ -61,14 +66,14 @@ def test_first_z_grasps_hold_but_the_cylinder_palm_down(dataset, hand, orientati
     is the cylinder's first Z grasp palm down, which slides out there (the grasp sampler has no
     check against gravity): it must drop there and nowhere else."""
     failed = _held(dataset, hand, orientation, per_axis=1, axes=(2,))
-    assert [f.split(":")[0] for f in failed] == (["cylinder seq 25"] if orientation == "palm_down" else []), failed
+    assert [f.split(":")[0] for f in failed] == _known_failures(orientation), failed
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("orientation", sorted(PALM_ORIENTATIONS))
 def test_every_start_grasp_survives_two_seconds_of_gravity(dataset, hand, orientation):
     failed = _held(dataset, hand, orientation, per_axis=5)
-    assert [f.split(":")[0] for f in failed] == (["cylinder seq 25"] if orientation == "palm_down" else []), failed
+    assert [f.split(":")[0] for f in failed] == _known_failures(orientation), failed
 
 
 def test_without_a_squeeze_the_object_falls(dataset, hand):
