@@ -15,6 +15,9 @@ thread and with all cores.  Printed beside them:
   it from the cache (another fresh process);
 * the autograd path (``kernel=False``, the code before the training kernel) at
   one thread, for the before/after ratio;
+* what bounds batched / loop: each one-thread row split into the kernel's work per system
+  and epoch and the per-fit, per-epoch overhead, and the ratio with the kernel at the matmul
+  limit (:func:`ratio_bound`);
 * CPU seconds beside wall seconds: the machine may be shared, and a process
   that is descheduled loses wall time, not CPU time.
 
@@ -114,6 +117,29 @@ def matmul_rate(repeats: int = 7, dtype: torch.dtype = torch.float32, device: st
         finally:
             torch.set_num_threads(threads)
     return flops / best / 1e9
+
+
+def ratio_bound(rows, limits) -> str:
+    """What bounds batched / loop: each row's time split into the kernel's work per system and epoch
+    ``k`` and the per-fit, per-epoch overhead ``o`` (the solve, the premise step, Python: paid once
+    per epoch by the batched bank, once per system and epoch by the loop, taken as equal), and the
+    ratio the row could reach with ``k`` at the matmul limit of its dtype.
+
+    ``loop = S E (k + o)`` and ``batched = S E k + E o`` give ``o = (loop - batched) / (E (S - 1))``
+    and ``k = batched / (S E) - o / S``; with ``k_lim = limit / (S E)`` the ratio is at most
+    ``(k_lim + o) / (k_lim + o / S)``: a faster kernel speeds the loop's systems up too.
+    """
+    out = ["batched / loop on 1 thread, what bounds it (k: kernel per system and epoch, o: overhead per fit and "
+           "epoch; at most: the ratio with k at the one-thread matmul limit of the dtype)"]
+    for _, dtype, on, tb, tl in rows:
+        o = (tl - tb) / (EPOCHS * (S - 1))
+        k = tb / (S * EPOCHS) - o / S
+        k_lim = limits[dtype] / (S * EPOCHS)
+        name = str(dtype).replace("torch.", "")
+        out.append(f"  {name:<8}{'native' if on else 'torch':<7} "
+                   f"k {k * 1e3:.3f} ms, o {o * 1e3:.3f} ms, k at the limit {k_lim * 1e3:.3f} ms: "
+                   f"ratio {tl / tb:.1f}x now, at most {(k_lim + o) / (k_lim + o / S):.1f}x")
+    return "\n".join(out)
 
 
 def native_build_times() -> str:
@@ -254,6 +280,7 @@ def main() -> None:
     print(f"{'threads':<8}{'dtype':<9}{'kernel':<8}{'batched s':>10}{'cpu s':>8}{'x limit':>9}{'loop s':>8}"
           f"{'loop cpu':>9}{'ratio':>8}{'max |dRMSE|':>13}{'load':>6}")
     rmse = {}
+    rows = []
     for threads, dtype in [(t, d) for t in dict.fromkeys(args.threads) for d in (torch.float32, torch.float64)]:
         x, y = workload(dtype, dev)
         for on in kernels:
@@ -268,6 +295,11 @@ def main() -> None:
             load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
             print(f"{threads:<8}{name:<9}{'native' if on else 'torch':<8}{tb:>10.3f}{cb:>8.3f}{tb / limit:>8.1f}x"
                   f"{tl:>8.3f}{cl:>9.3f}{tl / tb:>7.1f}x{diff:>13.2e}{load:>6.1f}", flush=True)
+            rows.append((threads, dtype, on, tb, tl))
+    if torch.device(dev).type == "cpu":
+        one = [r for r in rows if r[0] == 1]  # the limits are one thread's
+        if one:
+            print(ratio_bound(one, {torch.float32: limit, torch.float64: gflop / matmul_rate(dtype=torch.float64)}))
     on = kernels[0]
     drift = float((rmse[torch.float32, on].double() - rmse[torch.float64, on]).abs().max())
     print(f"float32 against float64 training RMSE ({'native' if on else 'torch'} kernel), all epochs and systems: "
