@@ -4,6 +4,8 @@ Streamed while the run goes (:class:`deploy.recorder.RunRecorder`, flushed every
 
 * ``joints.csv``: time, measured and commanded joints (rad), torques (N·m nominal);
 * ``can.asc`` (or ``can.blf``): the CAN traffic seen and sent by the PC (python-can's writers);
+* with ``record.max_file_mb``: ``joints.1.csv``, ``can.1.asc``, ...: the older parts of those
+  two, newest first (``record.keep_files`` of them kept);
 * ``sim_hand.log``: the simulated hand's process log (``bus=sim``).
 
 Written at the end, each atomically:

@@ -17,6 +17,19 @@ add a thread hand-off (and a wait for the GIL) to every position frame of the
 torques went out, and the writers are python-can's.
 
 ``joints.csv``: ``time_s``, ``q_meas_0..15``, ``q_cmd_0..15`` (rad), ``tau_0..15`` (N·m nominal).
+
+Hours of running: the CAN log and the CSV grow about 1.3 GB an hour together at the hand's
+3 ms cycle (README, ``bench_deploy.py --soak``).  ``max_file_mb`` rotates a file once it
+holds that much (checked at each flush, so a file may exceed it by one flush of data):
+``can.asc`` and ``joints.csv`` are always the newest part, ``can.1.asc`` / ``joints.1.csv``
+the one before it, and so on (the numbered names keep the suffix that readers go by);
+``keep_files`` bounds how many older parts stay (the oldest is deleted), so the run's
+files never take more than ``(keep_files + 1) * max_file_mb`` plus a flush each.  Every
+part begins with its file's header (the CSV's column names; the ASC log's ``date`` /
+``base`` lines and its ``Begin Triggerblock`` line, so that its timestamps, relative to
+the run's first frame, read the same in every part); only the newest ends with python-can's
+``End TriggerBlock``, as a killed run's log does.  A BLF log is not rotated: python-can's
+BLF writer rewrites its file header at the end, which a finished part could not get.
 """
 
 from __future__ import annotations
@@ -26,7 +39,7 @@ import queue
 import threading
 import time
 from pathlib import Path
-from typing import Union
+from typing import Optional, Union
 
 import can
 import numpy as np
@@ -56,6 +69,38 @@ class ChunkFile:
         self._pending: list[bytes] = []
         self.pending_bytes = 0
         self.closed = False
+        self.header = b""  # what a new part of the file starts with (:meth:`rotate`)
+        self.part_bytes = 0  # bytes handed on for the current part (the caller counts)
+        self.parts = 0  # older parts on disk: ``<stem>.1<suffix>`` (newest) .. ``<stem>.<parts><suffix>``
+        self.deleted = 0  # older parts deleted to keep ``keep`` of them
+
+    def part_path(self, i: int) -> Path:
+        """The ``i``-th older part (1: the newest of them)."""
+        return self.path.with_name(f"{self.path.stem}.{i}{self.path.suffix}")
+
+    def rotate(self, keep: Optional[int]) -> None:
+        """Close the file as its newest older part and start it again with :attr:`header`; keep
+        at most ``keep`` older parts (``None``: all).  Called where :meth:`put` is (the writer thread)."""
+        os.close(self._fd)
+        fresh = False  # the file was moved away (or deleted): start it again
+        try:
+            n = self.parts + 1  # older parts after this one
+            if keep is not None and n > keep:
+                victim = self.path if keep == 0 else self.part_path(keep)
+                victim.unlink(missing_ok=True)
+                self.deleted += 1
+                fresh = keep == 0
+                n = keep
+            for i in range(min(self.parts, n - 1), 0, -1):
+                os.replace(self.part_path(i), self.part_path(i + 1))
+            if keep != 0:
+                os.replace(self.path, self.part_path(1))
+                fresh = True
+            self.parts = n
+        finally:  # a failed rename (the caller reports it) keeps writing to the file as it is
+            flags = os.O_TRUNC if fresh else os.O_APPEND
+            self._fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | flags, 0o644)
+        self.put(self.header)
 
     def write(self, data: Union[str, bytes]) -> int:
         b = data.encode() if isinstance(data, str) else bytes(data)
@@ -112,12 +157,24 @@ class RunRecorder(can.Listener):
         joints_csv: file name of the joint log; ``None``: none.
         flush_s: longest time between two writes to disk.
         trace_rows: rows kept in memory for the plot (decimated beyond).
+        max_file_mb: rotate a file once it holds this many MB (module docstring); ``None``: never.
+        keep_files: older parts of each file kept when rotating (the oldest deleted); ``None``: all.
     """
 
     def __init__(self, out_dir: Union[str, Path, None], can_log: str | None = "can.asc", joints_csv: str | None = "joints.csv",
-                 flush_s: float = 0.5, trace_rows: int = 20_000) -> None:
+                 flush_s: float = 0.5, trace_rows: int = 20_000, max_file_mb: float | None = None,
+                 keep_files: int | None = None) -> None:
         if not 0 < flush_s <= 1.0:
             raise ValueError(f"expected 0 < flush_s <= 1 s (a killed run keeps all but the last flush), got {flush_s}")
+        if max_file_mb is not None and not float(max_file_mb) > 0:
+            raise ValueError(f"expected max_file_mb > 0 (MB) or None (no rotation), got {max_file_mb!r}")
+        if keep_files is not None and (isinstance(keep_files, bool) or int(keep_files) != keep_files or keep_files < 0):
+            raise ValueError(f"expected keep_files an integer >= 0 (older parts kept) or None (all), got {keep_files!r}")
+        if max_file_mb is not None and can_log is not None and out_dir is not None and can_log.lower().endswith(".blf"):
+            raise ValueError(f"expected a CAN log ending in .asc with max_file_mb (a BLF log is not rotated: its "
+                             f"writer rewrites the file header at the end), got {can_log!r}")
+        self.max_file_bytes = None if max_file_mb is None else int(float(max_file_mb) * 1e6)
+        self.keep_files = None if keep_files is None else int(keep_files)
         self.out = None if out_dir is None else Path(out_dir)
         if self.out is None:
             can_log = joints_csv = None
@@ -157,9 +214,12 @@ class RunRecorder(can.Listener):
         self.write_error: BaseException | None = None
         self._last_commit = time.monotonic()
         self._closed = False
-        for f in (self._can_file, self._csv):  # the headers, now
+        for f in (self._can_file, self._csv):  # the headers, now (and what a new part starts with)
             if f is not None:
-                f.commit()
+                f.header = f.take()
+                f.put(f.header)
+                f.part_bytes = len(f.header)
+        self._triggerblock = self._can_file is None or self._can_file.text is False  # ASC: its line not yet seen
 
     # -- input (cheap: called in the loop's cycle) --------------------------------------
 
@@ -207,8 +267,30 @@ class RunRecorder(can.Listener):
             self._thread.start()
         for f in (self._can_file, self._csv):
             if f is not None and f.pending_bytes:
-                self._queue.put((f, f.take()))
+                buf = f.take()
+                if f is self._can_file and not self._triggerblock:
+                    self._asc_header(buf)
+                self._queue.put((f, buf))
+                f.part_bytes += len(buf)
+                if self.max_file_bytes is not None and f.part_bytes >= self.max_file_bytes:
+                    self._queue.put((f, None))  # rotate, after the data before it
+                    f.part_bytes = len(f.header)
         self._last_commit = time.monotonic() if now is None else now
+
+    def _asc_header(self, buf: bytes) -> None:
+        """Add the ASC log's ``Begin Triggerblock`` line (written with the first frame) to what a new
+        part starts with: the timestamps are relative to it."""
+        i = buf.find(b"Begin Triggerblock")
+        if i >= 0:
+            j = buf.find(b"\n", i)
+            self._can_file.header += buf[i:j + 1]
+            self._triggerblock = True
+
+    @property
+    def parts(self) -> dict:
+        """Older parts on disk and parts deleted, per file name (rotation; zeros without it)."""
+        return {f.path.name: {"older_parts": f.parts, "deleted": f.deleted}
+                for f in (self._can_file, self._csv) if f is not None}
 
     def _write_loop(self) -> None:
         while True:
@@ -221,7 +303,10 @@ class RunRecorder(can.Listener):
             f, buf = item
             t = time.perf_counter()
             try:
-                f.put(buf)
+                if buf is None:
+                    f.rotate(self.keep_files)
+                else:
+                    f.put(buf)
             except OSError as err:  # a full disk: said at the end, the run goes on
                 self.write_error = err
             self.max_commit_s = max(self.max_commit_s, time.perf_counter() - t)

@@ -252,8 +252,11 @@ def run_deploy(cfg: Mapping[str, Any], out_dir: str | Path, *, install_sigint: b
         node = HandNodeProcess(spec, out).start()
     transport: Transport | None = None
     try:
+        max_mb, keep = rec.get("max_file_mb"), rec.get("keep_files")
         recorder = RunRecorder(out, can_log=rec.get("can_log", "can.asc"), joints_csv=rec.get("joints_csv", "joints.csv"),
-                               flush_s=float(_get(rec, "flush_s", 0.5)))
+                               flush_s=float(_get(rec, "flush_s", 0.5)),
+                               max_file_mb=None if max_mb is None else float(max_mb),
+                               keep_files=keep)
         transport = Transport.from_config(bcfg)
         report, close_report = progress_reporter(lcfg) if show_progress else (None, lambda: None)
         loop = DeployLoop(transport, planner, model, lcfg, recorder,
@@ -291,7 +294,8 @@ def run_deploy(cfg: Mapping[str, Any], out_dir: str | Path, *, install_sigint: b
             "finger_mass_kg": float(model.masses.sum()),
             "files": {"can_log": None if recorder.can_path is None else recorder.can_path.name,
                       "joints_csv": None if recorder.csv_path is None else recorder.csv_path.name,
-                      "frames_logged": recorder.frames, "rows_logged": recorder.rows},
+                      "frames_logged": recorder.frames, "rows_logged": recorder.rows,
+                      "parts": recorder.parts},
             "hand_node": None if node is None else {
                 "factory": node.spec.factory, "pid": node.pid, "realtime": node.ready.get("realtime"),
                 "returncode": node.returncode, "log": None if node.log_path is None else node.log_path.name,

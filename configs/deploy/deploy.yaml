@@ -87,6 +87,8 @@ record:                 # files streamed while the run goes (flushed every flush
   can_log: can.asc      # can.asc | can.blf (python-can's writers) | null
   joints_csv: joints.csv
   flush_s: 0.5
+  max_file_mb: null     # rotate each file at this size: can.asc the newest part, can.1.asc the one before, ... (null: never; .asc only)
+  keep_files: null      # older parts kept per file, the oldest deleted (null: all); at most (keep_files + 1) * max_file_mb per file
 
 sim:                    # only for bus=sim and bus=mujoco
   fault: null           # null | silent | garbage | frozen_joint | latency | crash

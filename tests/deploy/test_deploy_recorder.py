@@ -126,3 +126,86 @@ def _alive(pid: int) -> bool:
             return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
     except OSError:
         return False
+
+
+def _parts(path: Path) -> list[Path]:
+    """The file's parts, oldest first (``<stem>.<n><suffix>`` ... ``<stem>.1<suffix>``, then the file)."""
+    older = sorted(path.parent.glob(f"{path.stem}.*{path.suffix}"), key=lambda p: -int(p.name.split(".")[-2]))
+    return older + [path]
+
+
+@pytest.mark.parametrize("keep", [None, 2, 0])
+def test_rotation_keeps_the_newest_parts_each_with_its_header(tmp_path, keep):
+    max_mb = 0.02  # 20 kB: a part every few flushes
+    r = RunRecorder(tmp_path, can_log="can.asc", flush_s=0.5, max_file_mb=max_mb, keep_files=keep)
+    t0 = time.monotonic()
+    n_flush, per_flush = 40, 16  # 16 cycles of 4 frames and one row each per flush
+    i = 0
+    for k in range(n_flush):
+        for _ in range(per_flush):
+            for _ in range(4):
+                r.on_message_received(_msg(i))
+                i += 1
+            r.row(i * 0.001, np.full(16, i), np.full(16, -i), np.full(16, 0.5))
+        r.service(now=t0 + 0.6 * (k + 1))  # each call due: one write per file, then the size check
+    r.close()
+    for name, header, lines in (("joints.csv", ",".join(CSV_HEADER), per_flush), ("can.asc", "date ", 4 * per_flush)):
+        parts = _parts(tmp_path / name)
+        older = len(parts) - 1
+        info = r.parts[name]
+        assert info["older_parts"] == older
+        if keep is not None:
+            assert older == keep and info["deleted"] > 0
+        else:
+            assert info["deleted"] == 0 and older >= 3
+        for p in parts:
+            text = p.read_text()
+            assert text.startswith(header), p.name
+            # an older part was closed at the first flush that took it to the cap, not before
+            one_flush = lines * max(len(line) + 1 for line in text.splitlines())
+            size = p.stat().st_size
+            assert size < max_mb * 1e6 + one_flush, (p.name, size)
+            assert p == parts[-1] or size >= max_mb * 1e6, (p.name, size)
+    # the CSV rows: the kept parts hold one run of consecutive cycles, ending with the last one
+    rows = np.concatenate([np.loadtxt(p, delimiter=",", skiprows=1, ndmin=2) for p in _parts(tmp_path / "joints.csv")])
+    assert rows[-1, 1] == i and np.all(np.diff(rows[:, 1]) == 4)
+    assert (len(rows) == n_flush * per_flush) == (keep is None)
+    # the CAN log: every part readable, the timestamps relative to the run's first frame in each
+    msgs = [m for p in _parts(tmp_path / "can.asc") for m in can.ASCReader(str(p))]
+    stamps = np.array([m.timestamp for m in msgs])
+    data = [bytes(m.data) for m in msgs]
+    first = i - len(msgs)
+    assert data == [bytes(_msg(j).data) for j in range(first, i)]
+    assert np.allclose(stamps, [_msg(j).timestamp - _msg(0).timestamp for j in range(first, i)], atol=1e-6)
+
+
+def test_rotation_settings_are_checked(tmp_path):
+    with pytest.raises(ValueError, match="max_file_mb > 0"):
+        RunRecorder(tmp_path, max_file_mb=0)
+    with pytest.raises(ValueError, match="keep_files an integer >= 0"):
+        RunRecorder(tmp_path, max_file_mb=1, keep_files=1.5)
+    with pytest.raises(ValueError, match="keep_files an integer >= 0"):
+        RunRecorder(tmp_path, max_file_mb=1, keep_files=-1)
+    with pytest.raises(ValueError, match="ending in .asc with max_file_mb"):
+        RunRecorder(tmp_path, can_log="can.blf", max_file_mb=1)
+
+
+def test_a_failed_rotation_is_reported_and_the_file_goes_on(tmp_path, monkeypatch):
+    import deploy.recorder as rec
+
+    def refuse(src, dst):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(rec.os, "replace", refuse)
+    r = RunRecorder(tmp_path, can_log=None, flush_s=0.5, max_file_mb=0.001, keep_files=2)
+    t0 = time.monotonic()
+    for k in range(6):
+        for j in range(10):
+            r.row(k * 10 + j, np.full(16, k), np.full(16, j), np.zeros(16))
+        r.service(now=t0 + 0.6 * (k + 1))
+    r.close()
+    assert isinstance(r.write_error, OSError) and r.parts["joints.csv"]["older_parts"] == 0
+    lines = (tmp_path / "joints.csv").read_text().splitlines()
+    assert lines[0] == ",".join(CSV_HEADER) and lines.count(lines[0]) == 1  # no header in the middle
+    assert [float(ln.split(",")[0]) for ln in lines[1:]] == list(range(60))  # every row, in order
+    assert list(tmp_path.iterdir()) == [tmp_path / "joints.csv"]

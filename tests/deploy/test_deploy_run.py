@@ -107,7 +107,9 @@ def _cli(args, **kw):
 
 def test_cli_run_directory(standin_path, tmp_path):
     run_dir = tmp_path / "deep" / "run"
-    p = _cli([f"planner={standin_path}", "axis=x", "angle=1", "cycles=1", "bus=sim", f"hydra.run.dir={run_dir}", *TOLERANT])
+    # the files (about 13 kB each) flush every 50 ms and rotate at 2 kB, one older part kept
+    p = _cli([f"planner={standin_path}", "axis=x", "angle=1", "cycles=1", "bus=sim", f"hydra.run.dir={run_dir}",
+              "record.flush_s=0.05", "record.max_file_mb=0.002", "record.keep_files=1", *TOLERANT])
     out, _ = p.communicate(timeout=120)
     assert p.returncode == 0, out
     summary = json.loads((run_dir / "summary.json").read_text())
@@ -125,6 +127,12 @@ def test_cli_run_directory(standin_path, tmp_path):
     assert info["hand_node"]["factory"] == "deploy.sim_hand:make_node" and info["hand_node"]["returncode"] == 0
     assert info["hand_node"]["pid"] != os.getpid() and info["bus"]["interface"] == "udp_multicast"
     assert info["realtime"].startswith("loop: ")  # SCHED_FIFO, or why not
+    for name in ("can.asc", "joints.csv"):
+        parts = info["files"]["parts"][name]
+        older = run_dir / name.replace(".", ".1.")
+        assert parts["older_parts"] == 1 and older.is_file(), (name, parts)  # rotated at least once, one kept
+        assert not older.with_name(name.replace(".", ".2.")).exists()
+        assert older.stat().st_size >= 2000 and older.read_text().startswith("date " if name == "can.asc" else "time_s,")
 
 
 def test_cli_ctrl_c_stops_safely(standin_path, tmp_path):
