@@ -19,11 +19,12 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import json
 import logging
 import time
 import warnings
 from pathlib import Path
-from typing import Dict, Iterator
+from typing import Dict, Iterator, NamedTuple
 
 import hydra
 import lightning as L
@@ -48,7 +49,7 @@ from .progress import EpochProgress, stage_bar
 from .report import write_report_md
 from .stops import calibrate_stops, feasibility_of
 
-__all__ = ["run", "build_planner", "check_config", "validation_objective", "quiet_lightning", "LIGHTNING_NOISE"]
+__all__ = ["run", "load_run", "LoadedRun", "build_planner", "check_config", "validation_objective", "quiet_lightning", "LIGHTNING_NOISE"]
 
 log = logging.getLogger(__name__)
 
@@ -337,3 +338,59 @@ def _run(cfg: DictConfig) -> dict:
         write_report_md(report, run_dir / "report.md")
     log.info("run written to %s", run_dir)
     return report
+
+
+class LoadedRun(NamedTuple):
+    """A finished run, back in memory (:func:`load_run`)."""
+
+    cfg: DictConfig
+    module: HybridANFISModule
+    data: RotationDataModule
+    planner: ANFISPlanner
+    report: dict
+
+
+def load_run(run_dir: str | Path, cfg: DictConfig | None = None, cache_dir: str | Path | None = None) -> LoadedRun:
+    """The trained banks of a run directory as the run evaluated them: its module, its data (split
+    as in the run) and its planner with the stop thresholds the run chose (``report.json``), for
+    analysis beyond the report (``benchmarks/fold_analysis.py``).
+
+    Args:
+        run_dir: a directory :func:`run` wrote (``banks.pt``, ``report.json``).
+        cfg: the run's configuration; ``None``: the one Hydra saved there (``.hydra/config.yaml``).
+        cache_dir: the data cache to read the data set from (default: the configuration's).
+    """
+    run_dir = Path(run_dir)
+    for name in ("banks.pt", "report.json"):
+        if not (run_dir / name).is_file():
+            raise FileNotFoundError(f"expected a run directory with {name}, got {run_dir} without it")
+    if cfg is None:
+        saved = run_dir / ".hydra" / "config.yaml"
+        if not saved.is_file():
+            raise FileNotFoundError(f"expected the run's configuration in {saved} (or cfg=), got no such file")
+        cfg = OmegaConf.load(saved)
+    report = json.loads((run_dir / "report.json").read_text())
+    cfg = copy.deepcopy(cfg)
+    OmegaConf.set_struct(cfg, False)
+    cfg.run_dir = str(run_dir)  # the saved one points at Hydra's runtime, which is gone
+    data_file = Path(str(report.get("dataset", {}).get("path", "")))
+    if cache_dir is not None:
+        cfg.data.cache_dir = str(cache_dir)
+    elif data_file.is_file():
+        cfg.data.path = str(data_file)  # the very data set file the run read
+        cfg.data.cache_dir = str(data_file.parent)  # unused with a path (the saved one needs Hydra's runtime)
+    elif "hydra:" in str(OmegaConf.to_container(cfg.data, resolve=False).get("cache_dir", "")):
+        raise FileNotFoundError(f"expected the run's data set {data_file} (or cache_dir=), got no such file")
+    module: HybridANFISModule = _make(cfg.model)
+    dm: RotationDataModule = _make(cfg.data)
+    module.build(dm.layout())
+    dm.setup("fit")
+    module.init_from_data(dm.train_inputs(), dm.train_targets())
+    payload = torch.load(run_dir / "banks.pt", map_location="cpu", weights_only=False)
+    for name, bank in payload["banks"].items():
+        module.banks[name].load_state_dict(bank["state_dict"])
+    hand = AllegroHand(dtype=torch.float64)
+    settings = AnalyticalPlanner(hand).settings
+    planner = build_planner(module, dm, hand, settings, str(cfg.get("pp_backward", "inverse")))
+    planner.feasibility = feasibility_of(report["stop_calibration"], hand, settings, planner.input_lower.dtype)
+    return LoadedRun(cfg, module, dm, planner, report)

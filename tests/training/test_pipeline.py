@@ -77,6 +77,33 @@ def test_planner_file_loads_alone_and_matches(smoke_run):
     assert sq.mean().item() == pytest.approx(report["pp"]["mean_mse_mm2"], rel=1e-9)
 
 
+def test_a_run_loads_back_as_it_was_evaluated(smoke_run, smoke_cache):
+    """``load_run``: the run's banks, data split and stop thresholds, its planner equal to the file's."""
+    import math as m
+
+    from anfis_torch.training import load_run
+
+    out, report = smoke_run
+    cfg = _compose(["experiment=smoke", f"run_dir={out}", f"data.cache_dir={smoke_cache}"])
+    run = load_run(out, cfg=cfg)
+    assert len(run.data.test) == report["split"]["n_test"] and len(run.data.train) == report["split"]["n_fit"]
+    cal = report["stop_calibration"]
+    assert run.planner.feasibility.ik_tol == pytest.approx(cal["residual_tol_mm"] / 1000.0)
+    assert run.planner.feasibility.cos_cap == pytest.approx(m.cos(m.radians(cal["cap_deg"])))
+    scripted = torch.jit.load(str(out / "planner.pt"))
+    p = torch.as_tensor(run.data.test.p_k).to(run.planner.input_lower.dtype)
+    for axis, sense in ((0, 1), (2, -1)):
+        with torch.no_grad():
+            got, want = run.planner.plan(p, axis, sense), scripted.plan(p, axis, sense)
+        for g, w in zip(got[:3], want[:3]):
+            assert float((g - w).abs().max()) <= 1e-12
+        assert torch.equal(got[3], want[3])
+    with pytest.raises(FileNotFoundError, match=r"\.hydra/config\.yaml"):
+        load_run(out)  # a run made without Hydra's main has no saved configuration
+    with pytest.raises(FileNotFoundError, match="banks.pt"):
+        load_run(out / "figures", cfg=cfg)
+
+
 @pytest.mark.filterwarnings("error::DeprecationWarning")
 def test_planner_pt2_equals_the_torchscript_file(smoke_run):
     """planner.pt2 (torch.export) through the deploy loader: the TorchScript file's numbers."""

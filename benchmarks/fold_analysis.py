@@ -1,0 +1,201 @@
+"""What bounds a trained fold's stops and drops: its learned planner with other stop thresholds
+and other contact normals (analysis: docs/folds.md, "What bounds the stops and the drops").
+
+    python benchmarks/fold_analysis.py RUN_DIR [--squeeze] [--grid small]
+
+RUN_DIR is one fold of ``python train.py -m experiment=folds`` (its ``banks.pt``, ``report.json``
+and ``.hydra/config.yaml``), loaded back as it was evaluated (:func:`anfis_torch.training.load_run`).
+Printed, in one run:
+
+* **stops**: the learned planner's checks over a grid of four thresholds (IK-residual tolerance,
+  fingertip cap, joint margin, the friction check's μ), each setting scored by stop agreement
+  (within the evaluation's ``stop_tol_deg``) on the fold's validation runs (the training
+  objects') and on the held-out object's runs; the run's own choice, the best on validation
+  (what a selection may use) and the best on the held-out object (an oracle: no selection may
+  use it; it bounds what thresholds can do);
+* **normals**: the mean angle between the learned contact normals and the object's on the
+  held-out data, per axis and finger, beside the fingertip-only guess (away from the
+  fingertips' centroid);
+* ``--squeeze``: MuJoCo physics of the learned plans (the run's physics settings and frictions)
+  with the squeeze along the learned normals, away from the centroid, and halfway between
+  (about 20 s per direction): grasps dropped, ratios, off-axis.
+
+Nothing here feeds back into training: the pipeline's choices are the run's.
+"""
+
+from __future__ import annotations
+
+import anfis_torch  # noqa: F401  (first: sets the OpenMP wait policy before torch loads)
+
+import argparse
+import dataclasses
+import itertools
+import math
+import time
+from pathlib import Path
+
+import torch
+from omegaconf import OmegaConf
+
+from anfis_torch.planning import Feasibility
+from anfis_torch.training import load_run
+from anfis_torch.training.evaluation import closed_loop
+from anfis_torch.training.physics import physics_check
+from anfis_torch.training.stops import first_refusal, free_rollout
+
+AXES = "XYZ"
+GRIDS = {
+    "full": {"residual_tol_mm": [1.0, 1.5, 2.0, 3.0, 5.0, math.inf], "cap_deg": [60, 65, 70, 75, 80, 85, 180],
+             "joint_margin": [0.02, 0.05, 0.1, 0.15, 0.2], "object_mu": [0.7, 1.5, math.inf]},
+    "small": {"residual_tol_mm": [1.0, 3.0], "cap_deg": [70, 80], "joint_margin": [0.02, 0.1], "object_mu": [0.7, math.inf]},
+}
+
+
+def _held_out_runs(run, max_angle, step):
+    """(axis, free-rollout states, analytical stop in steps) of the report's held-out runs."""
+    from anfis_torch.training.pipeline import _grasps_per_axis  # the grasps the run evaluated
+
+    grasps, _ = _grasps_per_axis(run.data, int(run.cfg.evaluation.max_grasps))
+    out = []
+    for a in range(3):
+        per_run = run.report["closed_loop"][AXES[a]]["per_run"]
+        for sense in (1, -1):
+            ref = torch.tensor([round(r["reference_stop_deg"] / step) for r in per_run if r["sense"] == sense])
+            states = free_rollout(run.planner, _hand(), grasps[a][0], a, sense, int(round(max_angle[a] / step)))
+            out.append((a, states, ref))
+    return out
+
+
+_HAND = []
+
+
+def _hand():
+    if not _HAND:
+        from anfis_torch.hand import AllegroHand
+
+        _HAND.append(AllegroHand(dtype=torch.float64))
+    return _HAND[0]
+
+
+def stops(run, grid: dict) -> None:
+    from anfis_torch.planning import AnalyticalSettings
+    from anfis_torch.training.stops import _validation_runs
+
+    settings = AnalyticalSettings()
+    step = float(settings.step_deg)
+    tol = float(run.cfg.evaluation.stop_tol_deg) / step + 1e-9
+    max_angle = [float(run.cfg.evaluation.max_angle_deg[a]) for a in AXES]
+    hand = _hand()
+    held = _held_out_runs(run, max_angle, step)
+    val = [(g["axis"], free_rollout(run.planner, hand, g["p0"], g["axis"], sense, g["n"]), g["ref"][:, i])
+           for g in _validation_runs(run.data.val, max_angle, step) for i, sense in enumerate((1, -1))]
+    dtype = run.planner.input_lower.dtype
+
+    def score(feas, runs):
+        agree = []
+        for _, (tips, joints, normals), ref in runs:
+            agree += ((first_refusal(feas, tips, joints, normals) - ref).abs() <= tol).tolist()
+        return sum(agree) / max(1, len(agree)), len(agree)
+
+    rows = []
+    combos = list(itertools.product(*grid.values()))
+    t0 = time.perf_counter()
+    for k, (res, cap, margin, mu) in enumerate(combos):
+        s = dataclasses.replace(settings, cap_deg=float(cap), joint_margin=float(margin), object_mu=float(mu))
+        feas = Feasibility(hand, s, residual_tol=float(res) / 1000.0, dtype=dtype)
+        (v, n_val), (h, n_held) = score(feas, val), score(feas, held)
+        rows.append(((res, cap, margin, mu), v, h))
+        if (k + 1) % max(1, len(combos) // 10) == 0:
+            print(f"  stops: {k + 1} of {len(combos)} settings, {time.perf_counter() - t0:.0f} s", flush=True)
+    now = score(run.planner.feasibility, held)[0]
+    best_v = max(r[1] for r in rows)
+    ties = [r for r in rows if r[1] == best_v]
+    oracle = max(rows, key=lambda r: r[2])
+    name = "residual mm, cap deg, joint margin rad, friction mu"
+    print(f"stops ({len(combos)} settings of {name}; {n_val} validation runs, {n_held} held-out runs):")
+    print(f"  the run's choice ({run.report['stop_calibration']['residual_tol_mm']} mm, "
+          f"{run.report['stop_calibration']['cap_deg']} deg): held-out agreement {now:.0%}")
+    print(f"  best on validation ({best_v:.0%}; {len(ties)} settings tie): held-out {min(r[2] for r in ties):.0%}"
+          f"-{max(r[2] for r in ties):.0%}")
+    print(f"  best on the held-out object itself (oracle, analysis only): {oracle[2]:.0%} at {oracle[0]}")
+
+
+def _angle(a, b):
+    a = a / a.norm(dim=-1, keepdim=True)
+    b = b / b.norm(dim=-1, keepdim=True)
+    return torch.rad2deg(torch.acos((a * b).sum(-1).clamp(-1.0, 1.0)))
+
+
+def _away_from_centroid(p):
+    d = p - p.mean(-2, keepdim=True)
+    return d / d.norm(dim=-1, keepdim=True)
+
+
+def normals(run) -> None:
+    t = run.data.test
+    p = torch.as_tensor(t.p_k)
+    n = torch.as_tensor(t.n_k).double()
+    with torch.no_grad():
+        learned = run.planner.normals(p.to(run.planner.input_lower.dtype)).double()
+    print("normals on the held-out data, mean angle to the object's (f1 / f2 / f3):")
+    for a in range(3):
+        m = torch.as_tensor(t.axis == a)
+        if not bool(m.any()):
+            continue
+        le, ce = _angle(learned[m], n[m]).mean(0), _angle(_away_from_centroid(p[m].double()), n[m]).mean(0)
+        print(f"  {AXES[a]}: learned {' / '.join(f'{x:.1f}' for x in le.tolist())} deg, "
+              f"away from the centroid {' / '.join(f'{x:.1f}' for x in ce.tolist())} deg")
+
+
+def squeeze(run) -> None:
+    hand = _hand()
+    from anfis_torch.planning import AnalyticalPlanner
+    from anfis_torch.training.pipeline import _grasps_per_axis
+
+    analytical = AnalyticalPlanner(hand)
+    ev = run.cfg.evaluation
+    grasps, sequences = _grasps_per_axis(run.data, int(ev.max_grasps))
+    max_angle = [float(ev.max_angle_deg[a]) for a in AXES]
+    runs = {}
+    for axis in range(3):
+        _, ru = closed_loop(run.planner, hand, analytical, {axis: grasps[axis]}, max_angle,
+                            analytical.settings.step_deg, float(ev.stop_tol_deg), tuple(int(s) for s in ev.senses))
+        runs.update(ru)
+    cfg = OmegaConf.to_container(run.cfg.physics, resolve=True)
+    print("squeeze direction of the learned plans in physics (dropped / ratio / off-axis deg per axis, each friction):")
+    for name, w in (("learned normal", 0.0), ("away from the centroid", 1.0), ("halfway", 0.5)):
+        mixed = {}
+        for key, pair in runs.items():
+            r = pair["anfis"]
+            guess = _away_from_centroid(r.fed_back.double())
+            nrm = (1.0 - w) * r.normals.double() + w * guess
+            nrm = nrm / nrm.norm(dim=-1, keepdim=True)
+            mixed[key] = {**pair, "anfis": dataclasses.replace(r, normals=nrm.to(r.normals.dtype))}
+        t0 = time.perf_counter()
+        phys, *_ = physics_check(cfg, mixed, sequences, hand, run.data.dataset, run.data.test_object)
+        blocks = [("1.0", phys)] + list(phys.get("sliding_sweep", {}).items())
+        cells = [f"mu {mu}: " + ", ".join(f"{ax} {b[ax]['anfis']['dropped']} / {b[ax]['anfis']['ratio']:.2f} / "
+                                          f"{b[ax]['anfis']['off_axis_deg']:.1f}" for ax in AXES if ax in b)
+                 for mu, b in blocks]
+        print(f"  {name:<24} " + " | ".join(cells) + f"  ({time.perf_counter() - t0:.0f} s)", flush=True)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("run_dir", type=Path)
+    ap.add_argument("--grid", choices=sorted(GRIDS), default="full")
+    ap.add_argument("--squeeze", action="store_true", help="also the physics with three squeeze directions")
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    run = load_run(args.run_dir)
+    print(f"run {args.run_dir}: held out {run.report['split']['test_object']}")
+    with torch.no_grad():
+        normals(run)
+        stops(run, GRIDS[args.grid])
+        if args.squeeze:
+            squeeze(run)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
