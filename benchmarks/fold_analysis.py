@@ -41,7 +41,8 @@ from anfis_torch.planning import Feasibility
 from anfis_torch.training import load_run
 from anfis_torch.training.evaluation import closed_loop
 from anfis_torch.training.physics import physics_check
-from anfis_torch.training.stops import first_refusal, free_rollout
+from anfis_torch.training.pipeline import evaluation_grasps
+from anfis_torch.training.stops import first_refusal, free_rollout, validation_runs
 
 AXES = "XYZ"
 GRIDS = {
@@ -53,9 +54,7 @@ GRIDS = {
 
 def _held_out_runs(run, max_angle, step):
     """(axis, free-rollout states, analytical stop in steps) of the report's held-out runs."""
-    from anfis_torch.training.pipeline import _grasps_per_axis  # the grasps the run evaluated
-
-    grasps, _ = _grasps_per_axis(run.data, int(run.cfg.evaluation.max_grasps))
+    grasps, _ = evaluation_grasps(run.data, int(run.cfg.evaluation.max_grasps))
     out = []
     for a in range(3):
         per_run = run.report["closed_loop"][AXES[a]]["per_run"]
@@ -79,7 +78,6 @@ def _hand():
 
 def stops(run, grid: dict) -> None:
     from anfis_torch.planning import AnalyticalSettings
-    from anfis_torch.training.stops import _validation_runs
 
     settings = AnalyticalSettings()
     step = float(settings.step_deg)
@@ -88,7 +86,7 @@ def stops(run, grid: dict) -> None:
     hand = _hand()
     held = _held_out_runs(run, max_angle, step)
     val = [(g["axis"], free_rollout(run.planner, hand, g["p0"], g["axis"], sense, g["n"]), g["ref"][:, i])
-           for g in _validation_runs(run.data.val, max_angle, step) for i, sense in enumerate((1, -1))]
+           for g in validation_runs(run.data.val, max_angle, step) for i, sense in enumerate((1, -1))]
     dtype = run.planner.input_lower.dtype
 
     def score(feas, runs):
@@ -150,11 +148,10 @@ def normals(run) -> None:
 def squeeze(run) -> None:
     hand = _hand()
     from anfis_torch.planning import AnalyticalPlanner
-    from anfis_torch.training.pipeline import _grasps_per_axis
 
     analytical = AnalyticalPlanner(hand)
     ev = run.cfg.evaluation
-    grasps, sequences = _grasps_per_axis(run.data, int(ev.max_grasps))
+    grasps, sequences = evaluation_grasps(run.data, int(ev.max_grasps))
     max_angle = [float(ev.max_angle_deg[a]) for a in AXES]
     runs = {}
     for axis in range(3):

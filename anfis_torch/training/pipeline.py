@@ -49,7 +49,7 @@ from .progress import EpochProgress, stage_bar
 from .report import write_report_md
 from .stops import calibrate_stops, feasibility_of
 
-__all__ = ["run", "load_run", "LoadedRun", "build_planner", "check_config", "validation_objective", "quiet_lightning", "LIGHTNING_NOISE"]
+__all__ = ["run", "load_run", "LoadedRun", "build_planner", "evaluation_grasps", "check_config", "validation_objective", "quiet_lightning", "LIGHTNING_NOISE"]
 
 log = logging.getLogger(__name__)
 
@@ -173,8 +173,10 @@ def _calibrate_stops(planner: ANFISPlanner, hand: AllegroHand, dm: RotationDataM
     return choice
 
 
-def _grasps_per_axis(dm: RotationDataModule, max_grasps: int) -> tuple[Dict[int, tuple], Dict[int, list]]:
-    """The held-out object's first ``max_grasps`` initial grasps per axis, and their sequences."""
+def evaluation_grasps(dm: RotationDataModule, max_grasps: int) -> tuple[Dict[int, tuple], Dict[int, list]]:
+    """The held-out object's first ``max_grasps`` initial grasps per axis, and their sequences: the
+    grasps a run evaluates both planners from, ``{axis: (p0 (B, F, 3), q0 (B, F, J), objects)}`` and
+    ``{axis: [sequence, ...]}``."""
     g = dm.dataset.initial_grasps(dm.test_object)
     out, seqs = {}, {}
     for a in range(3):
@@ -256,7 +258,7 @@ def _run(cfg: DictConfig) -> dict:
     planner = build_planner(module, dm, hand, analytical.settings, str(cfg.get("pp_backward", "inverse")))
     test = dm.test
     pcfg = cfg.evaluation
-    grasps, sequences = _grasps_per_axis(dm, int(pcfg.max_grasps))
+    grasps, sequences = evaluation_grasps(dm, int(pcfg.max_grasps))
     max_angle = [float(pcfg.max_angle_deg[a]) for a in AXES]
     senses = tuple(int(s) for s in pcfg.senses)
     do_physics = cfg.get("physics") is not None and bool(cfg.physics.get("enabled", True))

@@ -41,7 +41,7 @@ from ..hand import AllegroHand
 from ..planning import ANFISPlanner, AnalyticalSettings, Feasibility
 from .evaluation import rollout_learned
 
-__all__ = ["calibrate_stops", "feasibility_of", "first_refusal", "free_rollout"]
+__all__ = ["calibrate_stops", "feasibility_of", "first_refusal", "free_rollout", "validation_runs"]
 
 
 @torch.no_grad()
@@ -76,8 +76,9 @@ def first_refusal(feasibility: Feasibility, tips: Tensor, joints: Tensor, normal
     return torch.where(refused.any(1), first, torch.full_like(first, t))
 
 
-def _validation_runs(val: Dataset, max_angle_deg: Sequence[float], step_deg: float) -> List[dict]:
-    """The validation sequences grouped by axis: start grasps and the analytical stop (steps) per sense."""
+def validation_runs(val: Dataset, max_angle_deg: Sequence[float], step_deg: float) -> List[dict]:
+    """The validation sequences grouped by axis: ``[{"axis", "n" (steps to roll out), "p0" (B, F, 3),
+    "ref" (B, 2) the analytical stop in steps for sense +1 and -1}, ...]``."""
     seqs = np.unique(val.sequence)
     data_max = val.metadata.get("settings", {}).get("planner", {}).get("max_angle_deg", max_angle_deg)
     out = []
@@ -112,7 +113,7 @@ def calibrate_stops(planner: ANFISPlanner, hand: AllegroHand, val: Optional[Data
     """
     step = float(settings.step_deg)
     tol_steps = stop_tol_deg / step + 1e-9
-    groups = _validation_runs(val, max_angle_deg, step) if val is not None and len(val) else []
+    groups = validation_runs(val, max_angle_deg, step) if val is not None and len(val) else []
     if not groups:
         return {"residual_tol_mm": float(residual_tol_mm[0]), "cap_deg": float(cap_deg[0]), "agreement": None,
                 "runs": 0, "candidates": [], "data": "none"}
