@@ -29,6 +29,7 @@ import anfis_torch  # noqa: F401  (first: sets the OpenMP wait policy before tor
 
 import argparse
 import dataclasses
+import functools
 import itertools
 import math
 import time
@@ -37,7 +38,8 @@ from pathlib import Path
 import torch
 from omegaconf import OmegaConf
 
-from anfis_torch.planning import Feasibility
+from anfis_torch.hand import AllegroHand
+from anfis_torch.planning import AnalyticalPlanner, AnalyticalSettings, Feasibility
 from anfis_torch.training import load_run
 from anfis_torch.training.evaluation import closed_loop
 from anfis_torch.training.physics import physics_check
@@ -65,20 +67,12 @@ def _held_out_runs(run, max_angle, step):
     return out
 
 
-_HAND = []
-
-
-def _hand():
-    if not _HAND:
-        from anfis_torch.hand import AllegroHand
-
-        _HAND.append(AllegroHand(dtype=torch.float64))
-    return _HAND[0]
+@functools.lru_cache(maxsize=1)
+def _hand() -> AllegroHand:
+    return AllegroHand(dtype=torch.float64)
 
 
 def stops(run, grid: dict) -> None:
-    from anfis_torch.planning import AnalyticalSettings
-
     settings = AnalyticalSettings()
     step = float(settings.step_deg)
     tol = float(run.cfg.evaluation.stop_tol_deg) / step + 1e-9
@@ -147,8 +141,6 @@ def normals(run) -> None:
 
 def squeeze(run) -> None:
     hand = _hand()
-    from anfis_torch.planning import AnalyticalPlanner
-
     analytical = AnalyticalPlanner(hand)
     ev = run.cfg.evaluation
     grasps, sequences = evaluation_grasps(run.data, int(ev.max_grasps))
