@@ -39,7 +39,7 @@ import torch
 from omegaconf import OmegaConf
 
 from anfis_torch.hand import AllegroHand
-from anfis_torch.planning import AnalyticalPlanner, AnalyticalSettings, Feasibility
+from anfis_torch.planning import AnalyticalPlanner, AnalyticalSettings, Feasibility, frame_origin
 from anfis_torch.training import load_run
 from anfis_torch.training.evaluation import closed_loop
 from anfis_torch.training.physics import physics_check
@@ -119,7 +119,8 @@ def _angle(a, b):
 
 
 def _away_from_centroid(p):
-    d = p - p.mean(-2, keepdim=True)
+    """(..., F, 3) unit directions away from the fingertips' centroid (the planner's guess without a normal bank)."""
+    d = p - frame_origin(p.reshape(-1, 3, 3), 1).reshape(p.shape[:-2] + (1, 3))
     return d / d.norm(dim=-1, keepdim=True)
 
 

@@ -53,6 +53,7 @@ CSV_HEADER: tuple[str, ...] = (
     + tuple(f"tau_{j}" for j in range(16))
 )
 _ROW = ",".join(["%.6f"] + ["%.7g"] * 48) + "\n"
+_TRIGGERBLOCK = b"Begin Triggerblock"  # the ASC line (with the first frame) the relative timestamps count from
 
 
 class ChunkFile:
@@ -219,7 +220,6 @@ class RunRecorder(can.Listener):
                 f.header = f.take()
                 f.put(f.header)
                 f.part_bytes = len(f.header)
-        self._triggerblock = self._can_file is None or self._can_file.text is False  # ASC: its line not yet seen
 
     # -- input (cheap: called in the loop's cycle) --------------------------------------
 
@@ -268,7 +268,7 @@ class RunRecorder(can.Listener):
         for f in (self._can_file, self._csv):
             if f is not None and f.pending_bytes:
                 buf = f.take()
-                if f is self._can_file and not self._triggerblock:
+                if f is self._can_file and f.text and _TRIGGERBLOCK not in f.header:
                     self._asc_header(buf)
                 self._queue.put((f, buf))
                 f.part_bytes += len(buf)
@@ -280,11 +280,9 @@ class RunRecorder(can.Listener):
     def _asc_header(self, buf: bytes) -> None:
         """Add the ASC log's ``Begin Triggerblock`` line (written with the first frame) to what a new
         part starts with: the timestamps are relative to it."""
-        i = buf.find(b"Begin Triggerblock")
+        i = buf.find(_TRIGGERBLOCK)
         if i >= 0:
-            j = buf.find(b"\n", i)
-            self._can_file.header += buf[i:j + 1]
-            self._triggerblock = True
+            self._can_file.header += buf[i:buf.find(b"\n", i) + 1]
 
     @property
     def parts(self) -> dict:

@@ -252,11 +252,9 @@ def run_deploy(cfg: Mapping[str, Any], out_dir: str | Path, *, install_sigint: b
         node = HandNodeProcess(spec, out).start()
     transport: Transport | None = None
     try:
-        max_mb, keep = rec.get("max_file_mb"), rec.get("keep_files")
         recorder = RunRecorder(out, can_log=rec.get("can_log", "can.asc"), joints_csv=rec.get("joints_csv", "joints.csv"),
-                               flush_s=float(_get(rec, "flush_s", 0.5)),
-                               max_file_mb=None if max_mb is None else float(max_mb),
-                               keep_files=keep)
+                               flush_s=float(_get(rec, "flush_s", 0.5)), max_file_mb=rec.get("max_file_mb"),
+                               keep_files=rec.get("keep_files"))
         transport = Transport.from_config(bcfg)
         report, close_report = progress_reporter(lcfg) if show_progress else (None, lambda: None)
         loop = DeployLoop(transport, planner, model, lcfg, recorder,

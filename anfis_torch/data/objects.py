@@ -228,7 +228,7 @@ def _draw_grasps(hand: AllegroHand, planner: AnalyticalPlanner, spec: ObjectSpec
     centre = torch.tensor(spec.centre, dtype=dt) + _uniform(generator, (m, 3), -1, 1, dt) * settings.centre_jitter
     rpy = (torch.tensor(spec.rpy, dtype=dt) + _uniform(generator, (m, 3), -1, 1, dt) * settings.rpy_jitter_deg) * deg
     rot = rpy_matrix(rpy)  # (M, 3, 3)
-    u = torch.rand((m,), generator=generator, dtype=dt)  # (as _uniform draws it)
+    u = _uniform(generator, (m,), 0.0, 1.0, dt)
     z = is_z.repeat_interleave(c)  # (M,): grasp i owns candidates i c .. i c + c - 1
     lo, hi = (torch.where(z, torch.tensor(vz, dtype=dt), torch.tensor(v, dtype=dt))
               for vz, v in zip(settings.spread_deg_z, settings.spread_deg))

@@ -32,6 +32,7 @@ import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 
+from ..fis.bank import load_banks_checkpoint
 from ..geometry import AXES
 from ..hand import AllegroHand
 from ..io import write_json
@@ -385,12 +386,10 @@ def load_run(run_dir: str | Path, cfg: DictConfig | None = None, cache_dir: str 
         raise FileNotFoundError(f"expected the run's data set {data_file} (or cache_dir=), got no such file")
     module: HybridANFISModule = _make(cfg.model)
     dm: RotationDataModule = _make(cfg.data)
-    module.build(dm.layout())
+    module.build(dm.layout())  # the layout and system names; the banks themselves come from the file
     dm.setup("fit")
-    module.init_from_data(dm.train_inputs(), dm.train_targets())
-    payload = torch.load(run_dir / "banks.pt", map_location="cpu", weights_only=False)
-    for name, bank in payload["banks"].items():
-        module.banks[name].load_state_dict(bank["state_dict"])
+    banks, _ = load_banks_checkpoint(run_dir / "banks.pt")
+    module.banks.update(banks)
     hand = AllegroHand(dtype=torch.float64)
     settings = AnalyticalPlanner(hand).settings
     planner = build_planner(module, dm, hand, settings, str(cfg.get("pp_backward", "inverse")))
