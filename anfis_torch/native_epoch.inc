@@ -110,6 +110,7 @@ static void F(grades)(int D, int M, const REAL *ia, const REAL *cia, const REAL 
         }
     }
     if (!pieces) return;
+    const UINT masked = mask_floor ? 1 : 0;
     for (int k = 0; k < D * M; k++) {
         const REAL *uk = mu + k * BT, *tk = t + k * BT, *qk = t2 + k * BT, *lk = lt + k * BT;
         REAL *p0 = pieces + (3 * k) * BT, *p1 = p0 + BT, *p2 = p1 + BT;
@@ -118,7 +119,12 @@ static void F(grades)(int D, int M, const REAL *ia, const REAL *cia, const REAL 
             REAL si = tk[b] / qk[b] * s;
             p0[b] = s;
             p1[b] = lk[b] * s;
-            p2[b] = (mask_floor && tk[b] * tk[b] < floor_t2) ? (REAL)0 : si;
+            /* 0 where t2 was floored and mask_floor is set, as a mask on the bits (the select
+             * (mask_floor && t^2 < floor) ? 0 : si kept this loop scalar, its division too) */
+            UINT zero = (UINT)(tk[b] * tk[b] < floor_t2) & masked, bits;
+            memcpy(&bits, &si, sizeof si);
+            bits &= zero - 1; /* zero 1: no bits kept; 0: all */
+            memcpy(&p2[b], &bits, sizeof bits);
         }
     }
 }

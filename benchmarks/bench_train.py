@@ -53,6 +53,8 @@ from anfis_torch.hybrid import fit_hybrid
 
 S, D, M, N, EPOCHS = 21, 3, 2, 6750, 30
 K = M ** D * (D + 1)  # consequent parameters per system, R * P
+U = (M * (M + 1) // 2) ** D  # distinct strength pairs wbar_r wbar_r' (27)
+NP = (D + 1) * (D + 2) // 2 + D + 1  # distinct regressor pairs x'_p x'_q, then x'_p y (14)
 
 
 def workload(dtype: torch.dtype, device: str = "cpu"):
@@ -119,26 +121,35 @@ def matmul_rate(repeats: int = 7, dtype: torch.dtype = torch.float32, device: st
     return flops / best / 1e9
 
 
-def ratio_bound(rows, limits) -> str:
+def ratio_bound(rows, limits, floors, goal: float = 8.0) -> str:
     """What bounds batched / loop: each row's time split into the kernel's work per system and epoch
     ``k`` and the per-fit, per-epoch overhead ``o`` (the solve, the premise step, Python: paid once
-    per epoch by the batched bank, once per system and epoch by the loop, taken as equal), and the
-    ratio the row could reach with ``k`` at the matmul limit of its dtype.
+    per epoch by the batched bank, once per system and epoch by the loop, taken as equal), the
+    ratio the row could reach with ``k`` at the matmul limit of its dtype (the full Gram product,
+    ``limits``), and with ``k`` at the kernels' own floor (``floors``: the distinct pair sums they
+    form instead, ``2 N U (P (P + 1) / 2 + P)`` per system and epoch at the same matmul rate, every
+    elementwise pass free), and the ``k`` the ``goal`` ratio needs at this ``o``.
 
     ``loop = S E (k + o)`` and ``batched = S E k + E o`` give ``o = (loop - batched) / (E (S - 1))``
     and ``k = batched / (S E) - o / S``; with ``k_lim = limit / (S E)`` the ratio is at most
-    ``(k_lim + o) / (k_lim + o / S)``: a faster kernel speeds the loop's systems up too.
+    ``(k_lim + o) / (k_lim + o / S)``: a faster kernel speeds the loop's systems up too.  The goal
+    needs ``k <= o (S - goal) / (S (goal - 1))``.
     """
     out = ["batched / loop on 1 thread, what bounds it (k: kernel per system and epoch, o: overhead per fit and "
-           "epoch; at most: the ratio with k at the one-thread matmul limit of the dtype)"]
+           "epoch; at most: the ratio with k at the one-thread matmul limit of the dtype, for the full Gram product "
+           "and for the pair sums the kernels form)"]
     for _, dtype, on, tb, tl in rows:
         o = (tl - tb) / (EPOCHS * (S - 1))
         k = tb / (S * EPOCHS) - o / S
         k_lim = limits[dtype] / (S * EPOCHS)
+        k_floor = floors[dtype] / (S * EPOCHS)
+        k_goal = o * (S - goal) / (S * (goal - 1))
         name = str(dtype).replace("torch.", "")
         out.append(f"  {name:<8}{'native' if on else 'torch':<7} "
                    f"k {k * 1e3:.3f} ms, o {o * 1e3:.3f} ms, k at the limit {k_lim * 1e3:.3f} ms: "
-                   f"ratio {tl / tb:.1f}x now, at most {(k_lim + o) / (k_lim + o / S):.1f}x")
+                   f"ratio {tl / tb:.1f}x now, at most {(k_lim + o) / (k_lim + o / S):.1f}x; "
+                   f"k at the pair sums' floor {k_floor * 1e3:.3f} ms: at most "
+                   f"{(k_floor + o) / (k_floor + o / S):.1f}x; {goal:g}x needs k <= {k_goal * 1e3:.3f} ms")
     return "\n".join(out)
 
 
@@ -259,6 +270,7 @@ def main() -> None:
         if args.busy:
             sys.exit("--busy measures CPU threads: run it without --device cuda")
     gflop = 2 * N * S * K * K * EPOCHS / 1e9
+    pair_gflop = 2 * N * S * U * NP * EPOCHS / 1e9  # what the kernels form: the distinct pair sums
     rate = matmul_rate(device=dev)
     limit = gflop / rate
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
@@ -269,7 +281,9 @@ def main() -> None:
           + (f"; device {torch.cuda.get_device_name(dev)}" if torch.device(dev).type == "cuda" else ""))
     where = "on 1 thread" if torch.device(dev).type == "cpu" else f"on {dev}"
     print(f"matmul limit: batched float32 matmul {rate:.0f} GFLOP/s {where}; the {EPOCHS} epochs' Gram "
-          f"sums (2 N S (RP)^2 = {gflop:.1f} GFLOP) take {limit:.3f} s at that rate")
+          f"sums (2 N S (RP)^2 = {gflop:.1f} GFLOP) take {limit:.3f} s at that rate; the distinct pair sums the "
+          f"kernels form instead (2 N S U (P(P+1)/2 + P), U={U}, {NP} columns: {pair_gflop:.1f} GFLOP) "
+          f"{pair_gflop / rate:.3f} s")
     if torch.device(dev).type == "cpu":
         print(native_build_times())
         from anfis_torch import native
@@ -299,7 +313,9 @@ def main() -> None:
     if torch.device(dev).type == "cpu":
         one = [r for r in rows if r[0] == 1]  # the limits are one thread's
         if one:
-            print(ratio_bound(one, {torch.float32: limit, torch.float64: gflop / matmul_rate(dtype=torch.float64)}))
+            rate64 = matmul_rate(dtype=torch.float64)
+            print(ratio_bound(one, {torch.float32: limit, torch.float64: gflop / rate64},
+                              {torch.float32: pair_gflop / rate, torch.float64: pair_gflop / rate64}))
     on = kernels[0]
     drift = float((rmse[torch.float32, on].double() - rmse[torch.float64, on]).abs().max())
     print(f"float32 against float64 training RMSE ({'native' if on else 'torch'} kernel), all epochs and systems: "
