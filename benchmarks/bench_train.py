@@ -17,7 +17,9 @@ thread and with all cores.  Printed beside them:
   one thread, for the before/after ratio;
 * what bounds batched / loop: each one-thread row split into the kernel's work per system
   and epoch and the per-fit, per-epoch overhead, and the ratio with the kernel at the matmul
-  limit (:func:`ratio_bound`);
+  limit, for the full Gram product and for the distinct pair sums the kernels form instead
+  (27 x 14 per sample: every elementwise pass free), and the kernel time the 8x goal needs
+  (:func:`ratio_bound`; the matmul rate there is the faster of the start's and the end's);
 * CPU seconds beside wall seconds: the machine may be shared, and a process
   that is descheduled loses wall time, not CPU time.
 
@@ -272,6 +274,7 @@ def main() -> None:
     gflop = 2 * N * S * K * K * EPOCHS / 1e9
     pair_gflop = 2 * N * S * U * NP * EPOCHS / 1e9  # what the kernels form: the distinct pair sums
     rate = matmul_rate(device=dev)
+    rate64_start = matmul_rate(dtype=torch.float64) if torch.device(dev).type == "cpu" else float("nan")
     limit = gflop / rate
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     print(f"workload: S={S} systems, D={D} inputs, M={M} gbell MFs (R={M ** D} rules), N={N} samples, "
@@ -313,9 +316,14 @@ def main() -> None:
     if torch.device(dev).type == "cpu":
         one = [r for r in rows if r[0] == 1]  # the limits are one thread's
         if one:
-            rate64 = matmul_rate(dtype=torch.float64)
-            print(ratio_bound(one, {torch.float32: limit, torch.float64: gflop / rate64},
-                              {torch.float32: pair_gflop / rate, torch.float64: pair_gflop / rate64}))
+            # the machine's speed drifts by up to 1.5x over minutes here: the bound takes the faster of
+            # the rates measured before and after the rows (a bound, not a typical figure)
+            rate32 = max(rate, matmul_rate())
+            rate64 = max(rate64_start, matmul_rate(dtype=torch.float64))
+            print(f"matmul rate for the bound, 1 thread: float32 {rate32:.0f} GFLOP/s (the faster of the start and "
+                  f"now), float64 {rate64:.0f} GFLOP/s")
+            print(ratio_bound(one, {torch.float32: gflop / rate32, torch.float64: gflop / rate64},
+                              {torch.float32: pair_gflop / rate32, torch.float64: pair_gflop / rate64}))
     on = kernels[0]
     drift = float((rmse[torch.float32, on].double() - rmse[torch.float64, on]).abs().max())
     print(f"float32 against float64 training RMSE ({'native' if on else 'torch'} kernel), all epochs and systems: "
