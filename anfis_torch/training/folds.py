@@ -3,7 +3,8 @@
 The ``folds`` experiment sweeps ``data.test_object`` over the objects of the data set;
 every job writes its own ``report.json``; when the sweep ends, :class:`FoldSummary`
 (a Hydra callback) gathers them into ``summary.md`` and ``summary.json`` in the sweep
-directory (and ``stop_agreement.png``, every fold's runs): per held-out object and axis, the kinematic closed loop (stop agreement,
+directory (and ``stop_agreement.png``, every fold's runs, and ``physics_folds.png``, the physics
+ratios per friction): per held-out object and axis, the kinematic closed loop (stop agreement,
 rotation error, grasp distortion, joint-limit violations) and the physics (object
 rotation over commanded, drops, off-axis; at the default friction and at the
 ``physics.sliding_sweep`` values), then the issue-11 goals counted over the folds.
@@ -195,6 +196,12 @@ def write_summary(sweep_dir: Path) -> Path | None:
 
         plot_stop_agreement(merged, Path(sweep_dir) / "stop_agreement.png")
         md += "\n![where each planner stopped, every held-out run of every fold](stop_agreement.png)\n"
+    if any("anfis_ratio" in r or "analytical_ratio" in r for r in data["rows"]):
+        from .figures import plot_fold_physics
+
+        plot_fold_physics(data["rows"], Path(sweep_dir) / "physics_folds.png")
+        md += ("\n![the held-out object's rotation over the commanded one, every fold, per friction]"
+               "(physics_folds.png)\n")
     write_json(Path(sweep_dir) / "summary.json", data)
     path = write_text(Path(sweep_dir) / "summary.md", md)
     log.info("fold summary: %s", path)

@@ -51,7 +51,32 @@ def test_goals_are_counted_over_the_folds(tmp_path):
     assert main([str(tmp_path)]) == 0
     assert (tmp_path / "stop_agreement.png").stat().st_size > 10_000
     assert "stop_agreement.png" in (tmp_path / "summary.md").read_text()
+    # the physics figure: one panel per friction (the default and 0.7 here), linked from the summary
+    assert (tmp_path / "physics_folds.png").stat().st_size > 10_000
+    assert "physics_folds.png" in (tmp_path / "summary.md").read_text()
     assert json.loads((tmp_path / "summary.json").read_text())["goals"]["stop_agreement"] == pytest.approx(0.5)
+
+
+def test_the_physics_figure_has_a_panel_per_friction_and_draws_out_of_range_ratios(tmp_path):
+    from anfis_torch.training.figures import plot_fold_physics
+
+    rows = summarize_folds([_report("sphere", [True], 0.95), _report("egg", [False], 2.5, dropped=1)])[0]["rows"]
+    fig = plot_fold_physics(rows, tmp_path / "p.png", top=1.6)
+    assert len(fig.axes) == 2  # the default contact and mu 0.7
+    ax = fig.axes[0]
+    # the egg's ratio 2.5 lies above the axis: drawn as a triangle at the top, the sphere's 0.95 where it is
+    pts = [(line.get_marker(), list(line.get_ydata())) for line in ax.get_lines() if len(line.get_ydata())]
+    assert ("^", [1.6, 1.6, 1.6]) in pts and ("s", [0.95, 0.95, 0.95]) in pts
+    assert [t.get_text() for t in ax.texts] == ["1 / 1"] * 3  # the egg's three axes: a drop by each planner
+    assert (tmp_path / "p.png").stat().st_size > 10_000
+    # reports without physics: no figure
+    bare = _report("box", [True], 1.0)
+    del bare["physics"]
+    for i, rep in enumerate([bare]):
+        (tmp_path / "bare" / str(i)).mkdir(parents=True)
+        (tmp_path / "bare" / str(i) / "report.json").write_text(json.dumps(rep))
+    assert main([str(tmp_path / "bare")]) == 0
+    assert not (tmp_path / "bare" / "physics_folds.png").exists()
 
 
 def test_the_fingertip_turn_table_sets_each_held_out_object_beside_the_others():
