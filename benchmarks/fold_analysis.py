@@ -44,7 +44,7 @@ from anfis_torch.training import load_run
 from anfis_torch.training.evaluation import closed_loop
 from anfis_torch.training.physics import physics_check
 from anfis_torch.training.pipeline import evaluation_grasps
-from anfis_torch.training.stops import first_refusal, free_rollout, validation_runs
+from anfis_torch.training.stops import free_rollout, stop_distances, validation_runs, validation_states
 
 AXES = "XYZ"
 GRIDS = {
@@ -55,7 +55,8 @@ GRIDS = {
 
 
 def _held_out_runs(run, max_angle, step):
-    """(axis, free-rollout states, analytical stop in steps) of the report's held-out runs."""
+    """(free-rollout states, analytical stop in steps) of the report's held-out runs, in the shape of
+    :func:`~anfis_torch.training.stops.validation_states`."""
     grasps, _ = evaluation_grasps(run.data, int(run.cfg.evaluation.max_grasps))
     out = []
     for a in range(3):
@@ -63,7 +64,7 @@ def _held_out_runs(run, max_angle, step):
         for sense in (1, -1):
             ref = torch.tensor([round(r["reference_stop_deg"] / step) for r in per_run if r["sense"] == sense])
             states = free_rollout(run.planner, _hand(), grasps[a][0], a, sense, int(round(max_angle[a] / step)))
-            out.append((a, states, ref))
+            out.append((states, ref))
     return out
 
 
@@ -79,14 +80,11 @@ def stops(run, grid: dict) -> None:
     max_angle = [float(run.cfg.evaluation.max_angle_deg[a]) for a in AXES]
     hand = _hand()
     held = _held_out_runs(run, max_angle, step)
-    val = [(g["axis"], free_rollout(run.planner, hand, g["p0"], g["axis"], sense, g["n"]), g["ref"][:, i])
-           for g in validation_runs(run.data.val, max_angle, step) for i, sense in enumerate((1, -1))]
+    val = validation_states(run.planner, hand, validation_runs(run.data.val, max_angle, step))
     dtype = run.planner.input_lower.dtype
 
     def score(feas, runs):
-        agree = []
-        for _, (tips, joints, normals), ref in runs:
-            agree += ((first_refusal(feas, tips, joints, normals) - ref).abs() <= tol).tolist()
+        agree = [d <= tol for d in stop_distances(feas, runs)]
         return sum(agree) / max(1, len(agree)), len(agree)
 
     rows = []

@@ -41,7 +41,8 @@ from ..hand import AllegroHand
 from ..planning import ANFISPlanner, AnalyticalSettings, Feasibility
 from .evaluation import rollout_learned
 
-__all__ = ["calibrate_stops", "feasibility_of", "first_refusal", "free_rollout", "validation_runs"]
+__all__ = ["calibrate_stops", "feasibility_of", "first_refusal", "free_rollout", "stop_distances", "validation_runs",
+           "validation_states"]
 
 
 @torch.no_grad()
@@ -93,6 +94,23 @@ def validation_runs(val: Dataset, max_angle_deg: Sequence[float], step_deg: floa
     return out
 
 
+def validation_states(planner: ANFISPlanner, hand: AllegroHand, groups: Sequence[dict]) -> List[tuple]:
+    """Every run of :func:`validation_runs`'s ``groups``, rolled out once without the checks:
+    ``[((tips, joints, normals) of :func:`free_rollout`, ref (B,) the analytical stop in steps), ...]``,
+    per group sense +1 then -1."""
+    return [(free_rollout(planner, hand, g["p0"], g["axis"], sense, g["n"]), g["ref"][:, i])
+            for g in groups for i, sense in enumerate((1, -1))]
+
+
+def stop_distances(feasibility: Feasibility, states: Sequence[tuple]) -> List[int]:
+    """Steps between where ``feasibility`` stops each run of ``states`` (:func:`validation_states`'s
+    shape) and its analytical stop, all runs in order."""
+    out: List[int] = []
+    for (tips, joints, normals), ref in states:
+        out += (first_refusal(feasibility, tips, joints, normals) - ref).abs().tolist()
+    return out
+
+
 def calibrate_stops(planner: ANFISPlanner, hand: AllegroHand, val: Optional[Dataset],
                     settings: AnalyticalSettings, residual_tol_mm: Sequence[float], cap_deg: Sequence[float],
                     max_angle_deg: Sequence[float], stop_tol_deg: float = 1.0) -> dict:
@@ -117,22 +135,15 @@ def calibrate_stops(planner: ANFISPlanner, hand: AllegroHand, val: Optional[Data
     if not groups:
         return {"residual_tol_mm": float(residual_tol_mm[0]), "cap_deg": float(cap_deg[0]), "agreement": None,
                 "runs": 0, "candidates": [], "data": "none"}
-    states = []
-    for g in groups:
-        for i, sense in enumerate((1, -1)):
-            states.append((free_rollout(planner, hand, g["p0"], g["axis"], sense, g["n"]), g["ref"][:, i]))
+    states = validation_states(planner, hand, groups)
     dtype = planner.input_lower.dtype
     rows = []
     for tol in residual_tol_mm:
         for cap in cap_deg:
             feas = Feasibility(hand, dataclasses.replace(settings, cap_deg=float(cap)), residual_tol=float(tol) / 1000.0,
                                dtype=dtype)
-            agree, err = [], []
-            for (tips, joints, normals), ref in states:
-                stop = first_refusal(feas, tips, joints, normals)
-                d = (stop - ref).abs().to(torch.float64)
-                agree += (d <= tol_steps).tolist()
-                err += (d * step).tolist()
+            d = stop_distances(feas, states)
+            agree, err = [x <= tol_steps for x in d], [float(x) * step for x in d]
             rows.append({"residual_tol_mm": float(tol), "cap_deg": float(cap),
                          "agreement": sum(agree) / len(agree), "mean_stop_error_deg": sum(err) / len(err)})
     best = max(rows, key=lambda r: (r["agreement"], -r["mean_stop_error_deg"]))  # first of the best on ties
