@@ -154,36 +154,32 @@ def plot_joint_trajectories(trajs: Dict[str, dict], path: Path) -> Figure:
 _PLANNER_STYLE = {"anfis": ("C0", "-"), "analytical": ("C1", "--")}
 
 
-#: the physics goals' ratio bands (issue 11): at the default contact, and at the other frictions
-FOLD_BANDS = {"default": (0.9, 1.1), "other": (0.8, 1.25)}
-
-
-def plot_fold_physics(rows, path: Path, top: float = 1.6) -> Figure:
+def plot_fold_physics(rows, path: Path, bands: Mapping[str, tuple], top: float = 1.6) -> Figure:
     """The held-out object's rotation over the commanded one in every fold (MuJoCo), per friction.
 
     ``rows``: :func:`~.folds.summarize_folds`'s rows (one per held-out object and axis, with
-    ``<planner>_ratio`` / ``_dropped`` and ``<planner>_ratio_mu<mu>`` / ``_dropped_mu<mu>``).
+    ``<planner>_ratio`` / ``_dropped`` and ``<planner>_ratio_mu<mu>`` / ``_dropped_mu<mu>``); ``bands``:
+    the goal's band at the default contact and at the other frictions (:data:`~.folds.RATIO_BANDS`).
     One panel per friction (the default contact, then each ``physics.sliding_sweep`` value); per
     object and axis a marker per planner (analytical circle, ANFIS square) with the goal's band
     shaded; the number of dropped grasps in red above the pair (analytical / ANFIS); ratios
     outside ``[0, top]`` drawn at the edge as triangles.
     """
     mus = sorted({k.split("_mu")[1] for r in rows for k in r if "_ratio_mu" in k}, key=float)
-    panels = [("", "default contact", FOLD_BANDS["default"])] + [
-        (f"_mu{mu}", f"sliding friction {mu}", FOLD_BANDS["other"]) for mu in mus]
+    panels = [("", "default contact", bands["default"])] + [
+        (f"_mu{mu}", f"sliding friction {mu}", bands["other"]) for mu in mus]
     fig = Figure(figsize=(13, 2.9 * len(panels)), layout="constrained")
     axes = fig.subplots(len(panels), 1, squeeze=False)[:, 0]
     x = np.arange(len(rows))
     for ax, (suffix, title, (lo, hi)) in zip(axes, panels):
         ax.axhspan(lo, hi, color="0.9", label=f"goal {lo:g}-{hi:g}")
         ax.axhline(1.0, color="0.5", ls=":", lw=0.8)
-        for k, (planner, marker, color, dx) in enumerate((("analytical", "o", "C1", -0.12), ("anfis", "s", "C0", 0.12))):
-            ratio = np.array([np.nan if r.get(f"{planner}_ratio{suffix}") is None else r[f"{planner}_ratio{suffix}"]
-                              for r in rows], dtype=float)
+        for planner, marker, color, dx in (("analytical", "o", "C1", -0.12), ("anfis", "s", "C0", 0.12)):
+            ratio = np.array([r.get(f"{planner}_ratio{suffix}") for r in rows], dtype=float)  # None: nan
             inside = (ratio >= 0) & (ratio <= top)
             ax.plot(x[inside] + dx, ratio[inside], marker, color=color, ls="none", label=planner)
-            for v, mk in ((ratio > top, "^"), (ratio < 0, "v")):
-                ax.plot(x[v] + dx, np.where(ratio[v] > top, top, 0.0), mk, color=color, ls="none")
+            for v, mk, edge in ((ratio > top, "^", top), (ratio < 0, "v", 0.0)):
+                ax.plot(x[v] + dx, np.full(int(v.sum()), edge), mk, color=color, ls="none")
         for i, r in enumerate(rows):
             d = [r.get(f"{p}_dropped{suffix}") or 0 for p in ("analytical", "anfis")]
             if any(d):

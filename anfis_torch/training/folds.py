@@ -25,7 +25,7 @@ from hydra.experimental.callback import Callback
 from ..geometry import AXES
 from ..io import write_json, write_text
 
-__all__ = ["FoldSummary", "main", "merged_stops", "summarize_folds", "write_summary"]
+__all__ = ["FoldSummary", "RATIO_BANDS", "main", "merged_stops", "summarize_folds", "write_summary"]
 
 log = logging.getLogger(__name__)
 
@@ -36,6 +36,11 @@ def _reports(sweep_dir: Path) -> list[dict]:
         rep["_dir"] = str(path.parent)
         out.append(rep)
     return out
+
+
+#: the physics goals' bands of the object's rotation over the commanded one (issue 11): at the
+#: default contact, and at the other frictions (``physics.sliding_sweep``)
+RATIO_BANDS = {"default": (0.9, 1.1), "other": (0.8, 1.25)}
 
 
 def _ratio_ok(r: float | None, lo: float, hi: float) -> bool:
@@ -85,12 +90,12 @@ def summarize_folds(reports: Sequence[dict]) -> tuple[dict, str]:
         for planner in ("analytical", "anfis"):
             ratios = [r.get(f"{planner}_ratio") for r in rows]
             goals[planner] = {
-                "ratio_0.9_1.1_pairs": sum(_ratio_ok(x, 0.9, 1.1) for x in ratios),
+                "ratio_0.9_1.1_pairs": sum(_ratio_ok(x, *RATIO_BANDS["default"]) for x in ratios),
                 "ratio_below_0.5_pairs": sum(x is not None and x < 0.5 for x in ratios),
                 "dropped": sum(r.get(f"{planner}_dropped", 0) for r in rows),
                 "off_axis_max_deg": max((r.get(f"{planner}_off_axis_deg") or 0.0) for r in rows),
                 "pairs": len(rows),
-                "friction": {mu: {"ratio_0.8_1.25_pairs": sum(_ratio_ok(r.get(f"{planner}_ratio_mu{mu}"), 0.8, 1.25)
+                "friction": {mu: {"ratio_0.8_1.25_pairs": sum(_ratio_ok(r.get(f"{planner}_ratio_mu{mu}"), *RATIO_BANDS["other"])
                                                               for r in rows),
                                   "dropped": sum(r.get(f"{planner}_dropped_mu{mu}", 0) for r in rows)} for mu in mus},
             }
@@ -199,7 +204,7 @@ def write_summary(sweep_dir: Path) -> Path | None:
     if any("anfis_ratio" in r or "analytical_ratio" in r for r in data["rows"]):
         from .figures import plot_fold_physics
 
-        plot_fold_physics(data["rows"], Path(sweep_dir) / "physics_folds.png")
+        plot_fold_physics(data["rows"], Path(sweep_dir) / "physics_folds.png", RATIO_BANDS)
         md += ("\n![the held-out object's rotation over the commanded one, every fold, per friction]"
                "(physics_folds.png)\n")
     write_json(Path(sweep_dir) / "summary.json", data)

@@ -59,9 +59,10 @@ def test_goals_are_counted_over_the_folds(tmp_path):
 
 def test_the_physics_figure_has_a_panel_per_friction_and_draws_out_of_range_ratios(tmp_path):
     from anfis_torch.training.figures import plot_fold_physics
+    from anfis_torch.training.folds import RATIO_BANDS
 
     rows = summarize_folds([_report("sphere", [True], 0.95), _report("egg", [False], 2.5, dropped=1)])[0]["rows"]
-    fig = plot_fold_physics(rows, tmp_path / "p.png", top=1.6)
+    fig = plot_fold_physics(rows, tmp_path / "p.png", RATIO_BANDS, top=1.6)
     assert len(fig.axes) == 2  # the default contact and mu 0.7
     ax = fig.axes[0]
     # the egg's ratio 2.5 lies above the axis: drawn as a triangle at the top, the sphere's 0.95 where it is
