@@ -87,17 +87,15 @@ class ChunkFile:
         try:
             n = self.parts + 1  # older parts after this one
             if keep is not None and n > keep:
-                victim = self.path if keep == 0 else self.part_path(keep)
-                victim.unlink(missing_ok=True)
+                (self.path if keep == 0 else self.part_path(keep)).unlink(missing_ok=True)
                 self.deleted += 1
-                fresh = keep == 0
                 n = keep
             for i in range(min(self.parts, n - 1), 0, -1):
                 os.replace(self.part_path(i), self.part_path(i + 1))
             if keep != 0:
                 os.replace(self.path, self.part_path(1))
-                fresh = True
             self.parts = n
+            fresh = True
         finally:  # a failed rename (the caller reports it) keeps writing to the file as it is
             flags = os.O_TRUNC if fresh else os.O_APPEND
             self._fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | flags, 0o644)
