@@ -140,6 +140,9 @@ def ratio_bound(rows, limits, floors, goal: float = 8.0) -> str:
     out = ["batched / loop on 1 thread, what bounds it (k: kernel per system and epoch, o: overhead per fit and "
            "epoch; at most: the ratio with k at the one-thread matmul limit of the dtype, for the full Gram product "
            "and for the pair sums the kernels form)"]
+    def best(k_min: float, o: float) -> float:  # the ratio with the kernel at k_min
+        return (k_min + o) / (k_min + o / S)
+
     for _, dtype, on, tb, tl in rows:
         o = (tl - tb) / (EPOCHS * (S - 1))
         k = tb / (S * EPOCHS) - o / S
@@ -149,9 +152,9 @@ def ratio_bound(rows, limits, floors, goal: float = 8.0) -> str:
         name = str(dtype).replace("torch.", "")
         out.append(f"  {name:<8}{'native' if on else 'torch':<7} "
                    f"k {k * 1e3:.3f} ms, o {o * 1e3:.3f} ms, k at the limit {k_lim * 1e3:.3f} ms: "
-                   f"ratio {tl / tb:.1f}x now, at most {(k_lim + o) / (k_lim + o / S):.1f}x; "
+                   f"ratio {tl / tb:.1f}x now, at most {best(k_lim, o):.1f}x; "
                    f"k at the pair sums' floor {k_floor * 1e3:.3f} ms: at most "
-                   f"{(k_floor + o) / (k_floor + o / S):.1f}x; {goal:g}x needs k <= {k_goal * 1e3:.3f} ms")
+                   f"{best(k_floor, o):.1f}x; {goal:g}x needs k <= {k_goal * 1e3:.3f} ms")
     return "\n".join(out)
 
 
