@@ -41,7 +41,7 @@ from omegaconf import OmegaConf
 from anfis_torch.hand import AllegroHand
 from anfis_torch.planning import AnalyticalPlanner, AnalyticalSettings, Feasibility, frame_origin
 from anfis_torch.training import load_run
-from anfis_torch.training.evaluation import closed_loop
+from anfis_torch.training.evaluation import closed_loop, physics_stops
 from anfis_torch.training.physics import physics_check
 from anfis_torch.training.pipeline import evaluation_grasps
 from anfis_torch.training.stops import free_rollout, stop_distances, validation_runs, validation_states
@@ -147,7 +147,8 @@ def squeeze(run) -> None:
     runs = {}
     for axis in range(3):
         _, ru = closed_loop(run.planner, hand, analytical, {axis: grasps[axis]}, max_angle,
-                            analytical.settings.step_deg, float(ev.stop_tol_deg), tuple(int(s) for s in ev.senses))
+                            analytical.settings.step_deg, float(ev.stop_tol_deg), tuple(int(s) for s in ev.senses),
+                            physics={axis: physics_stops(run.data.dataset, sequences[axis])})
         runs.update(ru)
     cfg = OmegaConf.to_container(run.cfg.physics, resolve=True)
     print("squeeze direction of the learned plans in physics (dropped / ratio / off-axis deg per axis, each friction):")

@@ -54,7 +54,7 @@ __all__ = ["PlannerFileError", "LoadedPlanner", "AOTIProgram", "Step", "load_pla
 PT2_FORMAT = "anfis-planner-pt2/2"
 #: the planner's stop codes by value (``anfis_torch.planning.StopReason``; deploy does not import it)
 STOP_NAMES = ("accepted", "max_angle", "ik_residual", "joint_limit", "friction", "degenerate", "collision", "palm",
-              "fingertip_edge", "contact")
+              "fingertip_edge", "contact", "physics")
 _METADATA = "extra/anfis_planner.json"
 _AXES = "XYZ"
 

@@ -108,6 +108,23 @@ def test_max_angle_stop(hand: AllegroHand, grasps):
     assert r.p.shape == (1, 5, 3, 3)
 
 
+def test_rollout_cut_ends_runs_early_and_repeats_their_last_state(hand: AllegroHand, grasps):
+    """``Rollout.cut`` (the data set's physics stop): a run ends where the cut comes before its own stop,
+    with the cut's reason and its rows past the new end repeating the last kept state, as past a stop;
+    a cut at or past a run's own stop leaves it as it was."""
+    planner = AnalyticalPlanner(hand, AnalyticalSettings(max_angle_deg=(3.0, 3.0, 3.0), contact="rigid"))
+    p0, q0 = grasps
+    r = planner.rollout(p0[:3], q0[:3], 0, 1)
+    assert r.n_steps.tolist() == [6, 6, 6]
+    c = r.cut(torch.tensor([2, 6, 9]), StopReason.PHYSICS)
+    assert c.n_steps.tolist() == [2, 6, 6]
+    assert c.reason.tolist() == [int(StopReason.PHYSICS), int(r.reason[1]), int(r.reason[2])]
+    for b, k in enumerate((2, 6, 6)):
+        for t in range(r.p.shape[1]):
+            assert torch.equal(c.p[b, t], r.p[b, min(t, k)]) and torch.equal(c.q[b, t], r.q[b, min(t, k)])
+    assert torch.equal(c.p[1:], r.p[1:]) and c.p.shape == r.p.shape and c.normal is None
+
+
 def test_checks_report_the_first_failure(hand: AllegroHand, planner: AnalyticalPlanner, grasps):
     p0, q0 = grasps
     p, q = p0[:1], q0[:1]

@@ -14,7 +14,7 @@ from .dataset import (
     load_dataset,
     split_leave_one_object_out,
 )
-from .generator import GeneratorSettings, generate_dataset
+from .generator import GeneratorSettings, PhysicsStopSettings, generate_dataset
 from .objects import DEFAULT_OBJECTS, GraspSamplerSettings, Grasps, ObjectSpec, sample_grasps
 
 __all__ = [
@@ -27,6 +27,7 @@ __all__ = [
     "InitialGrasps",
     "ObjectSpec",
     "OutlierReport",
+    "PhysicsStopSettings",
     "SCHEMA",
     "SCHEMA_VERSION",
     "SENSES",

@@ -3,7 +3,8 @@
 For each object: 5 varied initial tripod grasps per axis (X, Y, Z), each rotated
 forward (sense +1) and backward (sense -1) from the initial grasp until theta_max
 of the axis or a failed check. All 4 x 15 x 2 = 120 runs go through the planner
-as one batch.
+as one batch; then each run is executed in MuJoCo and ends before the simulated object
+is lost (:mod:`anfis_torch.sim.stop`, ``GeneratorSettings.physics_stop``).
 
 Shapes: N samples, B runs, T steps, F fingers, J joints.
 """
@@ -25,7 +26,31 @@ from ..planning.contact import Objects
 from .dataset import SENSES, Dataset
 from .objects import DEFAULT_OBJECTS, GraspSamplerSettings, ObjectSpec, sample_grasps
 
-__all__ = ["GeneratorSettings", "generate_dataset"]
+__all__ = ["GeneratorSettings", "PhysicsStopSettings", "generate_dataset"]
+
+
+@dataclass(frozen=True)
+class PhysicsStopSettings:
+    """The analytical planner's physics stop (:mod:`anfis_torch.sim.stop`): each run is executed in
+    MuJoCo and ends before the simulated object is lost.
+
+    Attributes:
+        enabled: run the check (off: the runs end at the planner's kinematic checks only).
+        sliding: the sliding friction of the check (the low end of the band the planner is designed
+            for; every other physics setting is ``PhysicsSettings()``'s).
+        margin_deg: a run that loses the object ends this far before the step the loss was found at.
+        rounds: how often a run is shortened and executed again before it keeps no step.
+    """
+
+    enabled: bool = True
+    sliding: float = 0.7
+    margin_deg: float = 3.0
+    rounds: int = 4
+
+    def __post_init__(self) -> None:
+        if not (self.sliding > 0 and self.margin_deg >= 0 and self.rounds >= 1):
+            raise ValueError(f"expected sliding > 0, margin_deg >= 0 and rounds >= 1, got {self.sliding}, "
+                             f"{self.margin_deg} and {self.rounds}")
 
 
 @dataclass(frozen=True)
@@ -37,12 +62,14 @@ class GeneratorSettings:
         sequences_per_axis: initial grasps per object and axis (paper: 5).
         planner: planner settings (step, theta_max, pivot, checks, IK).
         grasps: variation of the initial grasps.
+        physics_stop: the physics check that ends a run before the simulated object is lost.
     """
 
     objects: tuple[ObjectSpec, ...] = DEFAULT_OBJECTS
     sequences_per_axis: int = 5
     planner: AnalyticalSettings = field(default_factory=AnalyticalSettings)
     grasps: GraspSamplerSettings = field(default_factory=GraspSamplerSettings)
+    physics_stop: PhysicsStopSettings = field(default_factory=PhysicsStopSettings)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -120,6 +147,18 @@ def _generate(settings: GeneratorSettings, seed: int, hand: AllegroHand, progres
     objects = Objects(*(torch.cat([getattr(x, f) for x in parts]).repeat_interleave(2, 0) for f in ("shape", "size", "centre", "rot")))
     roll = planner.rollout(p_b, q_b, axis_b, sense_b, progress=progress, objects=objects)
     t_rollout = time.perf_counter() - t1
+    t_physics = 0.0
+    if settings.physics_stop.enabled:  # end each run before MuJoCo loses the object (anfis_torch.sim.stop)
+        from ..sim.grasp import StartGrasp
+        from ..sim.stop import physics_stops
+
+        c_s, r_s = torch.cat(centre).numpy(), torch.cat(rot).numpy()
+        grasps = [StartGrasp(q=q0_s[s].numpy(), centre=c_s[s], rot=r_s[s], sequence=s) for s in range(n_seq)]
+        kept = physics_stops([specs[o] for o in seq_object], grasps, torch.arange(n_seq).repeat_interleave(2).tolist(),
+                             roll.q, roll.normal, roll.n_steps, axis_b.tolist(), sense_b.tolist(),
+                             float(settings.planner.step_deg), settings.physics_stop, progress=progress)
+        roll = roll.cut(kept, StopReason.PHYSICS)
+        t_physics = time.perf_counter() - t1 - t_rollout
     n_steps = roll.n_steps  # (B,)
     t_len = roll.p.shape[1] - 1
     k = torch.arange(t_len)
@@ -158,7 +197,7 @@ def _generate(settings: GeneratorSettings, seed: int, hand: AllegroHand, progres
             "versions": _versions(),
             "frame": "palm_link of urdf/allegro_hand_right (right hand), metres and radians; angle in degrees",
             "fingers": {"f1": "index", "f2": "thumb", "f3": "middle"},
-            "timing_s": {"grasps": t_grasps, "rollout": t_rollout, "total": time.perf_counter() - t0},
+            "timing_s": {"grasps": t_grasps, "rollout": t_rollout, "physics_stop": t_physics, "total": time.perf_counter() - t0},
             "planner_iterations": iterations,
         }
     )

@@ -74,6 +74,7 @@ class StopReason(IntEnum):
     PALM = 7  # a fingertip sphere touches the palm box
     FINGERTIP_EDGE = 8  # the contact rolled off the fingertip's usable cap
     CONTACT = 9  # the rolling step did not keep the contacts (no-slip or tangency error above tolerance)
+    PHYSICS = 10  # the simulated object (MuJoCo, low friction) was lost soon after: set by the data generator, never by a check
 
     @property
     def label(self) -> str:
@@ -82,7 +83,8 @@ class StopReason(IntEnum):
 
 # check_state writes the codes as literals (TorchScript reads no module constants): keep them in step
 assert (len(StopReason), StopReason.IK_RESIDUAL, StopReason.JOINT_LIMIT, StopReason.FRICTION, StopReason.DEGENERATE,
-        StopReason.COLLISION, StopReason.PALM, StopReason.FINGERTIP_EDGE, StopReason.CONTACT) == (10, 2, 3, 4, 5, 6, 7, 8, 9), \
+        StopReason.COLLISION, StopReason.PALM, StopReason.FINGERTIP_EDGE, StopReason.CONTACT,
+        StopReason.PHYSICS) == (11, 2, 3, 4, 5, 6, 7, 8, 9, 10), \
     "check_state's literal StopReason codes are out of date"
 
 
@@ -255,6 +257,23 @@ class Rollout:
     obj_centre: Tensor | None = None
     obj_rot: Tensor | None = None
     normal: Tensor | None = None
+
+    def cut(self, n_steps: Tensor, reason: int) -> "Rollout":
+        """A copy whose runs end after ``n_steps (B,)`` steps where that is fewer than they took (those get
+        ``reason``); rows past each run's new end repeat its last state, as past a stop."""
+        n_new = torch.minimum(self.n_steps, n_steps.to(self.n_steps))
+        t = torch.arange(self.p.shape[1])
+        row = torch.minimum(t[None], n_new[:, None])  # (B, T+1) the state each row shows
+
+        def take(x: Tensor | None) -> Tensor | None:
+            if x is None:
+                return None
+            idx = row.reshape(row.shape + (1,) * (x.dim() - 2)).expand_as(x)
+            return torch.gather(x, 1, idx)
+
+        shorter = n_new < self.n_steps
+        return Rollout(take(self.p), take(self.q), n_new, torch.where(shorter, torch.full_like(self.reason, int(reason)), self.reason),
+                       self.axis, self.sense, take(self.obj_centre), take(self.obj_rot), take(self.normal))
 
 
 def rotate_tips(p: Tensor, axis: Tensor, sense: Tensor, opt: PlannerOptions) -> Tensor:

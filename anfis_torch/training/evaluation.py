@@ -40,13 +40,14 @@ from typing import Dict, Optional, Sequence
 import torch
 from torch import Tensor
 
+from ..data.dataset import Dataset
 from ..geometry import AXES, axis_rotation, rotation_about_axis, tip_distances, twist_about
 from ..hand import AllegroHand
 from ..planning import ANFISPlanner, AnalyticalPlanner, StopReason
 from ..planning.contact import Objects
 
 __all__ = ["IK_NAMES", "NORMAL_NAMES", "PP_NAMES", "Run", "closed_loop", "contact_spin", "cycle_drift", "one_step_errors",
-           "rollout_analytical", "rollout_learned", "tip_turn_per_step"]
+           "physics_stops", "rollout_analytical", "rollout_learned", "tip_turn_per_step"]
 
 PP_NAMES = [f"f{f + 1}_{c}" for f in range(3) for c in "xyz"]
 IK_NAMES = [f"f{f + 1}_q{j + 1}" for f in range(3) for j in range(4)]
@@ -179,10 +180,25 @@ def rollout_learned(planner: ANFISPlanner, hand: AllegroHand, p0: Tensor, axis: 
 
 @torch.no_grad()
 def rollout_analytical(analytical: AnalyticalPlanner, p0: Tensor, q0: Tensor, objects: Objects, axis: int,
-                       sense: int, n: int) -> Run:
-    """The analytical planner from ``p0 (B, F, 3)``, ``q0 (B, F, J)`` holding ``objects``."""
+                       sense: int, n: int, physics_stop: Optional[Tensor] = None) -> Run:
+    """The analytical planner from ``p0 (B, F, 3)``, ``q0 (B, F, J)`` holding ``objects``; a run
+    ends after ``physics_stop (B,)`` steps where that comes first (:data:`StopReason.PHYSICS`:
+    where the data set's physics check ended it, :func:`physics_stops`)."""
     r = analytical.rollout(p0.double(), q0.double(), axis, sense, max_steps=n, objects=objects)
+    if physics_stop is not None:
+        r = r.cut(physics_stop, StopReason.PHYSICS)
     return Run(r.p, r.q, r.p, r.normal, r.n_steps, r.reason)
+
+
+def physics_stops(dataset: Dataset, sequences: Sequence[int]) -> Tensor:
+    """(B, 2) where the data set's physics check (:mod:`anfis_torch.sim.stop`) ended each of
+    ``sequences``' runs (columns sense +1, -1), in steps; a run it did not end gets its
+    ``int64`` maximum. The analytical planner is deterministic: from the same start grasp it
+    takes the same steps, and its physics stop comes where the data set's did."""
+    seq = torch.as_tensor(list(sequences), dtype=torch.int64)
+    steps = torch.as_tensor(dataset.seq_steps)[seq]  # (B, 2)
+    hit = torch.as_tensor(dataset.seq_reason)[seq] == int(StopReason.PHYSICS)
+    return torch.where(hit, steps, torch.full_like(steps, torch.iinfo(torch.int64).max))
 
 
 @torch.no_grad()
@@ -277,6 +293,7 @@ def _compare(learned: Run, ref: Run, p0: Tensor, axis: int, hand: AllegroHand, s
 def closed_loop(planner: ANFISPlanner, hand: AllegroHand, analytical: AnalyticalPlanner,
                 grasps: Dict[int, tuple], max_angle_deg: Sequence[float], step_deg: float = 0.5,
                 stop_tol_deg: float = 1.0, senses: Sequence[int] = (1, -1),
+                physics: Optional[Dict[int, Tensor]] = None,
                 ) -> tuple[Dict[str, dict], Dict[str, Dict[str, Run]]]:
     """Both planners from the held-out grasps, about each axis, in each sense, over the full range.
 
@@ -284,6 +301,8 @@ def closed_loop(planner: ANFISPlanner, hand: AllegroHand, analytical: Analytical
         grasps: ``{axis: (p0 (B, F, 3), q0 (B, F, J), objects)}`` initial grasps and held objects per axis.
         max_angle_deg: (3,) largest rotation about X, Y, Z.
         stop_tol_deg: the learned planner's stop agrees within this angle.
+        physics: ``{axis: (B, 2)}`` the data set's physics stops of the grasps (:func:`physics_stops`),
+            where the analytical planner's runs end when they get there (None: its checks alone).
 
     Returns:
         ``({"X": {"anfis": metrics, "analytical": metrics}, ...}, {"X+": {"anfis": Run, "analytical": Run}, ...})``
@@ -299,7 +318,8 @@ def closed_loop(planner: ANFISPlanner, hand: AllegroHand, analytical: Analytical
         rows = []
         spins: Dict[str, list] = {"anfis": [], "analytical": []}
         for sense in senses:
-            ref = rollout_analytical(analytical, p0, q0, objects, axis, sense, n)
+            stop = None if physics is None else physics[axis][:, 0 if sense > 0 else 1]
+            ref = rollout_analytical(analytical, p0, q0, objects, axis, sense, n, stop)
             learned = rollout_learned(planner, hand, p0, axis, sense, n)
             rows.append(_compare(learned, ref, p0, axis, hand, step_deg, stop_tol_deg))
             runs[f"{name}{'+' if sense > 0 else '-'}"] = {"anfis": learned, "analytical": ref}

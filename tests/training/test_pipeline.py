@@ -271,3 +271,42 @@ def test_a_planner_that_overshoots_its_feasible_range_is_stopped(smoke_run):
     for b in range(len(p0)):
         q = checked.joints[b, 1 : int(checked.n_steps[b]) + 1]  # the accepted steps' joints
         assert bool((q >= hand.lower_f + margin - 1e-9).all() and (q <= hand.upper_f - margin + 1e-9).all())
+
+
+def test_the_analytical_reference_stops_where_the_data_sets_physics_check_did(smoke_run, smoke_cache):
+    """``closed_loop(physics=...)``: the analytical planner's runs end at the data set's physics stops
+    (reason ``physics``, the reference stop there), runs without one as before; ``physics_stops``
+    reads them from the sequence table."""
+    import dataclasses
+
+    import numpy as np
+
+    from anfis_torch.hand import AllegroHand
+    from anfis_torch.planning import AnalyticalPlanner, StopReason
+    from anfis_torch.training import load_run
+    from anfis_torch.training.evaluation import closed_loop, physics_stops
+    from anfis_torch.training.pipeline import evaluation_grasps
+
+    out, _ = smoke_run
+    run = load_run(out, cfg=_compose(["experiment=smoke", f"run_dir={out}", f"data.cache_dir={smoke_cache}"]))
+    ds = run.data.dataset
+    grasps, seqs = evaluation_grasps(run.data, 2)
+    hand, analytical = AllegroHand(dtype=torch.float64), AnalyticalPlanner(AllegroHand(dtype=torch.float64))
+    axis, seq = 0, seqs[0][0]
+    # the sequence table says the physics check ended the first grasp's forward run after 3 steps
+    reason, steps = ds.seq_reason.copy(), ds.seq_steps.copy()
+    reason[:, 0] = np.where(reason[:, 0] == int(StopReason.PHYSICS), int(StopReason.MAX_ANGLE), reason[:, 0])
+    reason[seq, 0], steps[seq, 0] = int(StopReason.PHYSICS), 3
+    marked = dataclasses.replace(ds, seq_reason=reason, seq_steps=steps)
+    stops = physics_stops(marked, seqs[axis])
+    big = torch.iinfo(torch.int64).max
+    assert stops[0, 0] == 3 and (stops[1:, 0] == big).all()
+    with torch.no_grad():
+        plain, _ = closed_loop(run.planner, hand, analytical, {axis: grasps[axis]}, [3.0, 3.0, 3.0], senses=(1,))
+        cut, runs = closed_loop(run.planner, hand, analytical, {axis: grasps[axis]}, [3.0, 3.0, 3.0], senses=(1,),
+                                physics={axis: stops})
+    rows, before = cut["X"]["per_run"], plain["X"]["per_run"]
+    assert before[0]["reference_stop_deg"] > 1.5  # the planner alone goes further than the physics stop
+    assert rows[0]["reference_stop_deg"] == 1.5 and rows[0]["reference_stop_reason"] == "physics"
+    assert int(runs["X+"]["analytical"].n_steps[0]) == 3
+    assert [r["reference_stop_deg"] for r in rows[1:]] == [r["reference_stop_deg"] for r in before[1:]]

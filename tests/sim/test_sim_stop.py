@@ -1,0 +1,93 @@
+"""The analytical planner's physics stop: a run that loses the object in MuJoCo ends before it does."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from anfis_torch.data import PhysicsStopSettings
+from anfis_torch.planning import StopReason
+from anfis_torch.sim import PhysicsRollout, StartGrasp
+from anfis_torch.sim.stop import held_steps, physics_stops
+
+N = 16  # steps of the test runs
+
+
+@pytest.fixture(scope="module")
+def case(dataset):
+    """The first sequence's start grasp, settled; a run that holds it (the start joints kept) and one that
+    opens every finger by 0.6 rad from step 6 to step 12 (the object falls out)."""
+    s = 0
+    spec = dataset.object_spec(int(dataset.seq_object[s]))
+    sim = PhysicsRollout(spec)
+    settled = sim.settle(StartGrasp.from_dataset(dataset, s))
+    q0 = dataset.seq_q0[s]
+    q_open = q0.copy()
+    q_open[:, 1:] -= 0.6  # every finger's flexion joints
+    w = np.clip((np.arange(N + 1) - 6) / 6, 0, 1)[:, None, None]
+    opening = (1 - w) * q0 + w * q_open  # (T+1, F, J)
+    holding = np.repeat(q0[None], N + 1, 0)
+    normals = np.repeat(settled.normals[None], N + 1, 0)
+    return sim, settled, int(dataset.seq_axis[s]), holding, opening, normals
+
+
+def _drops(sim, settled, q, normals, axis, k) -> tuple[bool, int]:
+    res = sim.rotate(settled, q[: k + 1], 0.5 * np.arange(k + 1), axis, normals=normals[: k + 1])
+    return bool(res.dropped), int(res.steps_run)
+
+
+def test_a_run_that_loses_the_object_ends_margin_before_and_then_holds(case):
+    sim, settled, axis, _, opening, normals = case
+    dropped, at = _drops(sim, settled, opening, normals, axis, N)
+    assert dropped and 6 < at < N  # the test run itself loses the object, after it starts opening
+    settings = PhysicsStopSettings(margin_deg=1.0)
+    k = held_steps(sim, settled, opening, normals, N, axis, 1, 0.5, settings)
+    assert 0 < k <= at - 2  # at least the margin (2 steps) before the loss
+    assert not _drops(sim, settled, opening, normals, axis, k)[0]  # the run it keeps holds the object
+    # one round only: the first shortening is not executed again, so the run keeps nothing
+    assert held_steps(sim, settled, opening, normals, N, axis, 1, 0.5, PhysicsStopSettings(margin_deg=1.0, rounds=1)) == 0
+
+
+def test_a_run_that_holds_keeps_every_step(case):
+    sim, settled, axis, holding, _, normals = case
+    assert held_steps(sim, settled, holding, normals, N, axis, -1, 0.5, PhysicsStopSettings()) == N
+    with pytest.raises(ValueError, match="sense"):
+        held_steps(sim, settled, holding, normals, N, axis, 0, 0.5, PhysicsStopSettings())
+
+
+def test_physics_stops_matches_one_run_at_a_time(case, dataset):
+    """Runs sharing a grasp settle it once; the result is each run's :func:`held_steps` (the naive loop)."""
+    sim, settled, axis, holding, opening, normals = case
+    settings = PhysicsStopSettings(margin_deg=1.0)
+    spec = dataset.object_spec(int(dataset.seq_object[0]))
+    grasp = StartGrasp.from_dataset(dataset, 0)
+    joints = torch.as_tensor(np.stack([opening, holding, opening]))
+    nrm = torch.as_tensor(np.stack([normals] * 3))
+    steps = torch.tensor([N, N, 0])
+    kept = physics_stops([spec], [grasp], [0, 0, 0], joints, nrm, steps, [axis] * 3, [1, 1, 1], 0.5, settings)
+    want = [held_steps(sim, settled, opening, normals, N, axis, 1, 0.5, settings), N, 0]
+    assert kept.tolist() == want and kept.dtype == torch.int64
+    with pytest.raises(ValueError, match="B runs"):
+        physics_stops([spec], [grasp], [0, 0], joints, nrm, steps, [axis] * 3, [1, 1, 1], 0.5, settings)
+
+
+def test_the_default_data_set_records_its_physics_stops(dataset):
+    """The default data set's runs that the physics check shortened say so, with their samples cut
+    where the run now ends; the settings are recorded."""
+    reason = dataset.seq_reason
+    hit = reason == int(StopReason.PHYSICS)
+    assert hit.any(), "expected the default data set to have runs the physics check ended (measured: 3)"
+    meta = dataset.metadata["settings"]["physics_stop"]
+    assert meta["enabled"] and meta["sliding"] == PhysicsStopSettings().sliding
+    assert dataset.metadata["timing_s"]["physics_stop"] > 0
+    for s, c in zip(*np.nonzero(hit)):
+        rows = (dataset.sequence == s) & (dataset.sense == (1, -1)[c])
+        assert int(rows.sum()) == int(dataset.seq_steps[s, c])
+        assert set(dataset.step[rows].tolist()) == set(range(int(dataset.seq_steps[s, c])))
+
+
+@pytest.mark.parametrize("bad", [{"sliding": 0.0}, {"margin_deg": -1.0}, {"rounds": 0}])
+def test_settings_refuse_nonsense(bad):
+    with pytest.raises(ValueError, match="expected sliding > 0"):
+        PhysicsStopSettings(**bad)
