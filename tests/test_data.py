@@ -251,3 +251,32 @@ def test_figures(tmp_path, small: Dataset):
     assert "| sphere |" in text and "Stop reasons" in text
     with pytest.raises(ValueError, match="expected finger"):
         make_figures(small, tmp_path / "x", finger="ring")
+
+
+def test_physics_stop_keeps_a_prefix_of_every_run(hand: AllegroHand):
+    """With the physics stop every run is the start of the planner's own run: the same grasps, at
+    most as many steps, the same samples where both have them; runs it shortened say ``physics``.
+    At sliding 0.3 (slipperier than the default check's 0.7) it shortens most runs of the small
+    data set, some to nothing. Off, no run ends there, and the cache names the two apart."""
+    from anfis_torch.data import PhysicsStopSettings
+    from anfis_torch.training.datamodule import dataset_cache_path
+
+    def make(stop: PhysicsStopSettings) -> Dataset:
+        settings = GeneratorSettings(objects=DEFAULT_OBJECTS[:2], sequences_per_axis=1, physics_stop=stop)
+        return generate_dataset(settings, seed=3, hand=hand)
+
+    on, off = make(PhysicsStopSettings(sliding=0.3)), make(PhysicsStopSettings(enabled=False))
+    assert not (off.seq_reason == StopReason.PHYSICS).any()
+    assert np.array_equal(off.seq_p0, on.seq_p0) and bool((on.seq_steps <= off.seq_steps).all())
+    cut = on.seq_steps < off.seq_steps
+    assert cut.sum() >= 4 and ((on.seq_steps > 0) & cut).any()  # measured: 10 of 12 runs, 6 of them to 0 steps
+    assert bool((on.seq_reason[cut] == StopReason.PHYSICS).all())
+    assert bool((on.seq_reason[~cut] == off.seq_reason[~cut]).all())
+    key = lambda ds: {(int(s), int(n), int(k)): i for i, (s, n, k) in enumerate(zip(ds.sequence, ds.sense, ds.step))}
+    on_rows, off_rows = key(on), key(off)
+    assert set(on_rows) <= set(off_rows) and len(on_rows) == int(on.seq_steps.sum())
+    i = np.array(list(on_rows.values()))
+    j = np.array([off_rows[k] for k in on_rows])
+    assert np.array_equal(on.q_next[i], off.q_next[j]) and np.array_equal(on.p_next[i], off.p_next[j])
+    assert on.metadata["timing_s"]["physics_stop"] > 0 and off.metadata["timing_s"]["physics_stop"] == 0
+    assert dataset_cache_path("c", 0, 1, "none") != dataset_cache_path("c", 0, 1, "none", physics_stop=False)

@@ -36,7 +36,7 @@ from ..checks import parse_dtype
 from ..distributed import ShardSampler, rank_and_world
 from ..data.clean import CLEANING, DEFAULT_CLEANING, apply_cleaning
 from ..data.dataset import Dataset, DatasetFormatError, load_dataset, split_leave_one_object_out
-from ..data.generate import GeneratorSettings, generate_dataset
+from ..data.generator import GeneratorSettings, PhysicsStopSettings, generate_dataset
 from ..data.ik_workspace import jittered_ik_samples
 from ..hand import AllegroHand, IKSettings
 from ..geometry import AXES
@@ -60,11 +60,16 @@ _PP_FINGER = np.arange(9) // 3
 _IK_FINGER = np.arange(12) // 4
 
 
-def dataset_cache_path(cache_dir: Path, seed: int, sequences_per_axis: int = 5, clean: str = DEFAULT_CLEANING) -> Path:
+def _generator_settings(sequences_per_axis: int, physics_stop: bool) -> GeneratorSettings:
+    return GeneratorSettings(sequences_per_axis=sequences_per_axis, physics_stop=PhysicsStopSettings(enabled=bool(physics_stop)))
+
+
+def dataset_cache_path(cache_dir: Path, seed: int, sequences_per_axis: int = 5, clean: str = DEFAULT_CLEANING,
+                       physics_stop: bool = True) -> Path:
     """Where :func:`cached_dataset` keeps the data set of these settings (a digest of them names the file)."""
     if clean not in CLEANING:
         raise ValueError(f"expected clean one of {CLEANING}, got {clean!r}")
-    settings = GeneratorSettings(sequences_per_axis=sequences_per_axis)
+    settings = _generator_settings(sequences_per_axis, physics_stop)
     key = json.dumps({"settings": settings.to_dict(), "seed": seed, "clean": clean}, sort_keys=True,
                      default=str)
     digest = hashlib.sha256(key.encode()).hexdigest()[:12]
@@ -72,16 +77,17 @@ def dataset_cache_path(cache_dir: Path, seed: int, sequences_per_axis: int = 5, 
 
 
 def cached_dataset(cache_dir: Path, seed: int, sequences_per_axis: int = 5,
-                   clean: str = DEFAULT_CLEANING, progress: bool = False) -> Tuple[Dataset, Path]:
+                   clean: str = DEFAULT_CLEANING, progress: bool = False, physics_stop: bool = True) -> Tuple[Dataset, Path]:
     """The generated data set for these settings, from the cache or made (and cached) now.
 
-    ``clean``: one of :data:`~anfis_torch.data.clean.CLEANING` (default ``"none"``).
+    ``clean``: one of :data:`~anfis_torch.data.clean.CLEANING` (default ``"none"``);
+    ``physics_stop``: the generator's physics stop (``GeneratorSettings.physics_stop``) on or off.
     A cached file that does not load (truncated, changed after it was written: its
     checksum, values that fail :meth:`Dataset.validate`) is made again, with a
     warning naming the reason.
     """
-    path = dataset_cache_path(cache_dir, seed, sequences_per_axis, clean)
-    settings = GeneratorSettings(sequences_per_axis=sequences_per_axis)
+    path = dataset_cache_path(cache_dir, seed, sequences_per_axis, clean, physics_stop)
+    settings = _generator_settings(sequences_per_axis, physics_stop)
     if path.exists():
         try:
             return Dataset.load(path, require_checksum=True), path
@@ -196,6 +202,8 @@ class RotationDataModule(L.LightningDataModule):
         cache_dir: where generated data sets are cached.
         seed: generator and validation-split seed.
         sequences_per_axis: initial grasps per object and axis (paper: 5).
+        physics_stop: the generated runs end before MuJoCo at sliding 0.7 loses the object
+            (:mod:`anfis_torch.sim.stop`); off: at the analytical planner's checks alone (the paper).
         val_source: ``"sequences"`` (of the training objects) or ``"none"``.
         val_fraction: share of training sequences held out when ``val_source="sequences"``.
         clean: box-whisker outlier replacement on the generated data (the paper's cleaning) with
@@ -218,7 +226,7 @@ class RotationDataModule(L.LightningDataModule):
                  cache_dir: str = "data_cache", seed: int = 0, sequences_per_axis: int = 5,
                  val_source: str = "sequences", val_fraction: float = 0.2, clean: str = DEFAULT_CLEANING, pp_residual: bool = True, pp_frame: str = "centroid",
                  ik_jitter_copies: int = 2, ik_jitter_mm: float = 5.0, chunk: int = 2048,
-                 dtype: str = "float64", pp_reversed: bool = True) -> None:
+                 dtype: str = "float64", pp_reversed: bool = True, physics_stop: bool = True) -> None:
         super().__init__()
         if val_source not in ("sequences", "none"):
             raise ValueError(f"expected val_source 'sequences' (of the training objects) or 'none', got {val_source!r}; "
@@ -235,6 +243,7 @@ class RotationDataModule(L.LightningDataModule):
         self.cache_dir = cache_dir
         self.seed = seed
         self.sequences_per_axis = sequences_per_axis
+        self.physics_stop = bool(physics_stop)
         self.val_source = val_source
         self.val_fraction = val_fraction
         self.clean = clean
@@ -253,8 +262,8 @@ class RotationDataModule(L.LightningDataModule):
         if self.path is not None:
             self.dataset, self.dataset_path = load_dataset(self.path), Path(self.path)
         else:
-            self.dataset, self.dataset_path = cached_dataset(Path(self.cache_dir), self.seed,
-                                                             self.sequences_per_axis, self.clean)
+            self.dataset, self.dataset_path = cached_dataset(Path(self.cache_dir), self.seed, self.sequences_per_axis,
+                                                             self.clean, physics_stop=self.physics_stop)
         train_all, self.test = split_leave_one_object_out(self.dataset, self.test_object)
         self.train, self.val = self._split_val(train_all)
         arrays = {split: bank_arrays(ds, self.pp_residual, self.pp_frame, self.pp_reversed)
