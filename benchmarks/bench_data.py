@@ -12,8 +12,8 @@ Measures, with ``torch.set_num_threads(1)`` and a warm-up before every timing:
   DLS IK, feasibility checks) against the paper's 1.0 ms, eager and with the kernel
   compiled by TorchScript;
 * IK convergence on 1000 random reachable targets (cold start);
-* generating the whole data set (4 objects x 15 sequences x 2 runs, batched)
-  against the 60 s goal.
+* generating the whole data set (4 objects x 15 sequences x 2 runs, batched, then each
+  run executed in MuJoCo for the physics stop) against the 60 s goal.
 
 Prints a markdown table; times are medians of ``--repeats`` calls.
 """
@@ -95,11 +95,12 @@ def main() -> None:
 
     gr = sample_grasps(hand, planner, DEFAULT_OBJECTS[0], 1, torch.Generator().manual_seed(0))
     p0, q0 = gr.p, gr.q
-    res = planner.step(p0, q0, 2, 1)
+    held = DEFAULT_OBJECTS[0].objects(gr.centre, gr.rot)  # the rolling model (the data set's) needs the object
+    res = planner.step(p0, q0, 2, 1, objects=held)
     assert bool(res.ok[0]), "the benchmark grasp should allow a first step"
-    t_step = _median_us(lambda: planner.step(p0, q0, 2, 1), args.repeats)
-    rows.append(("planner iteration, 3 fingers, B=1, eager (`step`: rotate + IK + checks)", f"{t_step / 1000:.3f} ms",
-                 f"paper 1.0 ms: {1000.0 / t_step:.2f}x"))
+    t_step = _median_us(lambda: planner.step(p0, q0, 2, 1, objects=held), args.repeats)
+    rows.append(("planner iteration, 3 fingers, B=1, eager (`step`, rolling contacts: roll + IK + checks)",
+                 f"{t_step / 1000:.3f} ms", f"paper 1.0 ms: {1000.0 / t_step:.2f}x"))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DeprecationWarning)
         scripted = torch.jit.script(planner_step)
@@ -110,10 +111,11 @@ def main() -> None:
         got = scripted(p0, q0, axis, sense, area0, *kw)
         assert all(torch.equal(a, b) for a, b in zip(ref, got))
         t_script = _median_us(lambda: scripted(p0, q0, axis, sense, area0, *kw), args.repeats)
-    rows.append(("planner iteration, 3 fingers, B=1, the kernel under TorchScript (`torch.jit.script(planner_step)`)",
+    rows.append(("planner iteration, 3 fingers, B=1, the rigid model's kernel under TorchScript (`torch.jit.script(planner_step)`)",
                  f"{t_script / 1000:.3f} ms", f"paper 1.0 ms: {1000.0 / t_script:.2f}x"))
     p8, q8 = p0.expand(120, 3, 3).contiguous(), q0.expand(120, 3, 4).contiguous()
-    t_step120 = _median_us(lambda: planner.step(p8, q8, 2, 1), max(args.repeats // 10, 50), warmup=20)
+    held8 = DEFAULT_OBJECTS[0].objects(gr.centre.expand(120, 3).contiguous(), gr.rot.expand(120, 3, 3).contiguous())
+    t_step120 = _median_us(lambda: planner.step(p8, q8, 2, 1, objects=held8), max(args.repeats // 10, 50), warmup=20)
     rows.append(("planner iteration, B=120 (all runs of the data set)", f"{t_step120 / 1000:.3f} ms",
                  f"{t_step120 / 120:.1f} us per run"))
 
@@ -134,9 +136,11 @@ def main() -> None:
         ds = generate_dataset(seed=0, hand=hand)
         t_ds = time.perf_counter() - t
         iters = ds.metadata["planner_iterations"]
-        rows.append(("whole data set (120 runs batched)", f"{t_ds:.2f} s",
-                     f"goal 60 s; {len(ds)} samples, {iters} planner iterations, "
-                     f"{t_ds / iters * 1e3:.3f} ms per iteration amortised"))
+        parts = ds.metadata["timing_s"]
+        rows.append(("whole data set (120 runs batched, then the physics stop)", f"{t_ds:.2f} s",
+                     f"goal 60 s; grasps {parts['grasps']:.1f} s, planner {parts['rollout']:.1f} s, physics stop "
+                     f"{parts['physics_stop']:.1f} s; {len(ds)} samples, {iters} planner iterations, "
+                     f"{parts['rollout'] / iters * 1e3:.3f} ms per iteration amortised"))
 
     print(f"torch {torch.__version__}, 1 thread, {platform.processor() or platform.machine()}\n")
     print("| measurement | time | comparison |\n|---|---|---|")
