@@ -63,8 +63,10 @@ def speed(dataset, hand) -> list[tuple[str, float, float]]:
             mujoco.mj_step(m, d, nstep=n)
 
         t_hold = _best(hold)
-        roll = analytical.rollout(torch.as_tensor(dataset.seq_p0[seq : seq + 1]), torch.as_tensor(dataset.seq_q0[seq : seq + 1]),
-                                  0, 1, max_steps=40)  # fmt: skip
+        g = dataset.initial_grasps(oid)
+        i = int(np.nonzero(g.sequence == seq)[0][0])
+        roll = analytical.rollout(torch.as_tensor(g.p0[i : i + 1]), torch.as_tensor(g.q0[i : i + 1]), 0, 1, max_steps=40,
+                                  objects=g.objects(slice(i, i + 1)))  # fmt: skip
         k = int(roll.n_steps[0])
         joints, commanded = roll.q[0, : k + 1].numpy(), 0.5 * np.arange(k + 1)
         t_rot = _best(lambda: sim.rotate(settled, joints, commanded, 0))
@@ -73,13 +75,14 @@ def speed(dataset, hand) -> list[tuple[str, float, float]]:
 
 
 def report_evaluation(run_dir: Path | None) -> dict:
-    """Time ``physics_check`` as ``python train.py`` runs it (default configs)."""
+    """Time the report's physics check as ``python train.py`` runs it (the default configs): both
+    planners' closed loops from the held-out grasps, then their plans in MuJoCo."""
     from hydra import compose, initialize_config_dir
     from omegaconf import OmegaConf
 
-    from anfis_torch.training import run
-    from anfis_torch.training.datamodule import RotationDataModule
+    from anfis_torch.training import load_run, run
     from anfis_torch.training.physics import physics_check
+    from anfis_torch.training.pipeline import held_out_runs
 
     configs = REPO / "configs"
     tmp = Path(tempfile.mkdtemp(prefix="bench_physics_"))
@@ -92,14 +95,17 @@ def report_evaluation(run_dir: Path | None) -> dict:
         run(cfg)
         print(f"trained the default run (physics off) in {time.perf_counter() - t:.1f} s -> {tmp / 'run'}")
         run_dir = tmp / "run"
-    planner = torch.jit.load(str(Path(run_dir) / "planner.pt"))
-    dm = RotationDataModule(test_object=cfg.data.test_object, cache_dir=str(tmp / "cache"), seed=int(cfg.seed))
-    dm.setup("fit")
+    loaded = load_run(run_dir, cfg=cfg)
     hand = AllegroHand(dtype=torch.float64)
+    t = time.perf_counter()
+    with torch.no_grad():
+        _, runs, sequences = held_out_runs(loaded.planner, hand, AnalyticalPlanner(hand), loaded.data, cfg.evaluation)
+    t_loop = time.perf_counter() - t
     pcfg = OmegaConf.to_container(cfg.physics, resolve=True)
     t = time.perf_counter()
-    block, _, _ = physics_check(pcfg, planner, AnalyticalPlanner(hand), hand, dm.dataset, dm.test_object)
+    block, _, _ = physics_check(pcfg, runs, sequences, hand, loaded.data.dataset, loaded.data.test_object)
     block["wall_s"] = time.perf_counter() - t
+    block["closed_loop_s"] = t_loop
     return block
 
 
@@ -122,7 +128,8 @@ def main() -> int:
         grasps = sum(b[a][p]["grasps"] for a in "XYZ" for p in b[a])
         print(f"report physics evaluation ({b['object']}, {grasps} rotations): planning {s['planning']:.2f} s, "
               f"physics {s['physics']:.2f} s for {s['simulated']:.1f} s simulated "
-              f"({s['simulated'] / max(s['physics'], 1e-9):.1f}x real time); total {b['wall_s']:.2f} s")
+              f"({s['simulated'] / max(s['physics'], 1e-9):.1f}x real time); total {b['wall_s']:.2f} s "
+              f"(the closed loops before it {b['closed_loop_s']:.2f} s)")
     return 0
 
 

@@ -41,9 +41,8 @@ from omegaconf import OmegaConf
 from anfis_torch.hand import AllegroHand
 from anfis_torch.planning import AnalyticalPlanner, AnalyticalSettings, Feasibility, frame_origin
 from anfis_torch.training import load_run
-from anfis_torch.training.evaluation import closed_loop, physics_stops
 from anfis_torch.training.physics import physics_check
-from anfis_torch.training.pipeline import evaluation_grasps
+from anfis_torch.training.pipeline import evaluation_grasps, held_out_runs
 from anfis_torch.training.stops import free_rollout, stop_distances, validation_runs, validation_states
 
 AXES = "XYZ"
@@ -141,15 +140,7 @@ def normals(run) -> None:
 def squeeze(run) -> None:
     hand = _hand()
     analytical = AnalyticalPlanner(hand)
-    ev = run.cfg.evaluation
-    grasps, sequences = evaluation_grasps(run.data, int(ev.max_grasps))
-    max_angle = [float(ev.max_angle_deg[a]) for a in AXES]
-    runs = {}
-    for axis in range(3):
-        _, ru = closed_loop(run.planner, hand, analytical, {axis: grasps[axis]}, max_angle,
-                            analytical.settings.step_deg, float(ev.stop_tol_deg), tuple(int(s) for s in ev.senses),
-                            physics={axis: physics_stops(run.data.dataset, sequences[axis])})
-        runs.update(ru)
+    _, runs, sequences = held_out_runs(run.planner, hand, analytical, run.data, run.cfg.evaluation)
     cfg = OmegaConf.to_container(run.cfg.physics, resolve=True)
     print("squeeze direction of the learned plans in physics (dropped / ratio / off-axis deg per axis, each friction):")
     for name, w in (("learned normal", 0.0), ("away from the centroid", 1.0), ("halfway", 0.5)):

@@ -24,7 +24,7 @@ import logging
 import time
 import warnings
 from pathlib import Path
-from typing import Dict, Iterator, NamedTuple
+from typing import Any, Callable, Dict, Iterator, Mapping, NamedTuple, Optional
 
 import hydra
 import lightning as L
@@ -40,7 +40,7 @@ from ..planning import ANFISPlanner, AnalyticalPlanner, AnalyticalSettings, Feas
 from ..threads import intra_op_threads
 from .checkpoint import EpochCheckpoint
 from .datamodule import PP_BANKS, RotationDataModule
-from .evaluation import closed_loop, one_step_errors, physics_stops, tip_turn_per_step
+from .evaluation import Run, closed_loop, one_step_errors, physics_stops, tip_turn_per_step
 from .export import export_planner, export_planner_pt2, save_banks
 from .figures import (figure_image, plot_joint_trajectories, plot_mf_banks, plot_physics_rotation,
                       plot_predicted_vs_expected, plot_stop_agreement, plot_trajectories)
@@ -50,7 +50,7 @@ from .progress import EpochProgress, stage_bar
 from .report import write_report_md
 from .stops import calibrate_stops, feasibility_of
 
-__all__ = ["run", "load_run", "LoadedRun", "build_planner", "evaluation_grasps", "check_config", "validation_objective", "quiet_lightning", "LIGHTNING_NOISE"]
+__all__ = ["run", "load_run", "LoadedRun", "build_planner", "evaluation_grasps", "held_out_runs", "check_config", "validation_objective", "quiet_lightning", "LIGHTNING_NOISE"]
 
 log = logging.getLogger(__name__)
 
@@ -187,6 +187,33 @@ def evaluation_grasps(dm: RotationDataModule, max_grasps: int) -> tuple[Dict[int
     return out, seqs
 
 
+def held_out_runs(planner: ANFISPlanner, hand: AllegroHand, analytical: AnalyticalPlanner, dm: RotationDataModule,
+                  evaluation: Mapping[str, Any], stage: Optional[Callable[[str], None]] = None,
+                  ) -> tuple[Dict[str, dict], Dict[str, Dict[str, Run]], Dict[int, list]]:
+    """Both planners' closed loops from the held-out grasps (:func:`evaluation_grasps`), axis by axis,
+    the analytical planner stopping where the data set's physics check did: what the report
+    evaluates, ``(closed-loop metrics, {"X+": {"anfis": Run, "analytical": Run}, ...}, sequences)``.
+
+    Args:
+        evaluation: the ``evaluation`` config group (``max_grasps``, ``max_angle_deg``, ``stop_tol_deg``,
+            ``senses``); stage: called with ``"closed loop X"`` etc. before each axis (a progress bar).
+    """
+    grasps, sequences = evaluation_grasps(dm, int(evaluation["max_grasps"]))
+    max_angle = [float(evaluation["max_angle_deg"][a]) for a in AXES]
+    senses = tuple(int(s) for s in evaluation["senses"])
+    loop: Dict[str, dict] = {}
+    runs: Dict[str, Dict[str, Run]] = {}
+    for axis in range(3):
+        if stage is not None:
+            stage(f"closed loop {AXES[axis]}")
+        lo, ru = closed_loop(planner, hand, analytical, {axis: grasps[axis]}, max_angle, analytical.settings.step_deg,
+                             float(evaluation["stop_tol_deg"]), senses,
+                             physics={axis: physics_stops(dm.dataset, sequences[axis])})
+        loop.update(lo)
+        runs.update(ru)
+    return loop, runs, sequences
+
+
 def _probes(dm: RotationDataModule) -> Dict[tuple, torch.Tensor]:
     """Every training and test input, by (axis, sense): what the planner must answer finitely."""
     out: Dict[tuple, torch.Tensor] = {}
@@ -259,9 +286,7 @@ def _run(cfg: DictConfig) -> dict:
     planner = build_planner(module, dm, hand, analytical.settings, str(cfg.get("pp_backward", "inverse")))
     test = dm.test
     pcfg = cfg.evaluation
-    grasps, sequences = evaluation_grasps(dm, int(pcfg.max_grasps))
     max_angle = [float(pcfg.max_angle_deg[a]) for a in AXES]
-    senses = tuple(int(s) for s in pcfg.senses)
     do_physics = cfg.get("physics") is not None and bool(cfg.physics.get("enabled", True))
     stages = ["stop calibration", "planner check", "one-step errors", "closed loop X", "closed loop Y", "closed loop Z",
               *(["physics"] if do_physics else []), "figures", "files"]
@@ -276,14 +301,7 @@ def _run(cfg: DictConfig) -> dict:
         one_step = one_step_errors(planner, *(torch.as_tensor(a) for a in
                                               (test.p_k, test.p_next, test.q_k, test.axis, test.sense, test.n_k)))
         tip_turn = tip_turn_per_step(planner, dm.dataset, dm.test_object)
-        loop, runs = {}, {}
-        for axis in range(3):
-            stage(f"closed loop {AXES[axis]}")
-            lo, ru = closed_loop(planner, hand, analytical, {axis: grasps[axis]}, max_angle,
-                                 analytical.settings.step_deg, float(pcfg.stop_tol_deg), senses,
-                                 physics={axis: physics_stops(dm.dataset, sequences[axis])})
-            loop.update(lo)
-            runs.update(ru)
+        loop, runs, sequences = held_out_runs(planner, hand, analytical, dm, pcfg, stage)
         # physics: the planners' own plans turn the held-out object in MuJoCo (configs/physics)
         physics, phys_runs = None, None
         if do_physics:
