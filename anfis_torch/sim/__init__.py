@@ -5,7 +5,9 @@
 * :mod:`.grasp` -- start grasps from the data set, the squeeze (grasp force), settling;
 * :mod:`.measure` -- object rotation from its quaternion, fingertip contacts, slip;
 * :mod:`.rollout` -- executes a planner's joint trajectory and measures the object;
-* :mod:`.evaluation` -- many planned rotations from data-set grasps, summarised for the report.
+* :mod:`.evaluation` -- many planned rotations from data-set grasps, summarised for the report;
+* :mod:`.stop` -- the analytical planner's physics stop: a data-set run ends before the object is lost
+  (imported on its own: it needs the data package's settings).
 
 Shapes: F fingers (f1 index, f2 thumb, f3 middle), J joints per finger, T steps.
 """

@@ -34,7 +34,7 @@ from .settings import PhysicsSettings
 __all__ = ["PhysicsStopSettings", "held_steps", "physics_stops"]
 
 
-def held_steps(sim: PhysicsRollout, settled: SettledGrasp, joints: np.ndarray, normals: np.ndarray, n_steps: int,
+def held_steps(sim: PhysicsRollout, settled: SettledGrasp, joints: np.ndarray, normals: np.ndarray | None, n_steps: int,
                axis: int, sense: int, step_deg: float, settings: PhysicsStopSettings) -> int:
     """How many of a run's first ``n_steps`` steps the physics lets it keep.
 
@@ -42,12 +42,14 @@ def held_steps(sim: PhysicsRollout, settled: SettledGrasp, joints: np.ndarray, n
         sim: the physics of the run's object (its contact settings those of ``settled``).
         settled: the run's start grasp, settled by ``sim.settle``.
         joints: (T+1, F, J) the run's joint trajectory, row 0 the start grasp; normals: (T+1, F, 3) its
-            contact normals (the squeeze's direction); n_steps: its accepted steps (<= T).
+            contact normals (the squeeze's direction; None: the settled grasp's, turned with the command);
+            n_steps: its accepted steps (<= T).
         axis: 0, 1, 2; sense: +1 / -1; step_deg: the commanded angle per step.
 
     Returns:
-        ``n_steps`` when the object stays in the hand over the whole run, else the largest number of
-        steps, ``margin_deg`` before each loss found, that holds (0 when none did within ``rounds``).
+        ``n_steps`` when the object stays in the hand over the whole run; else what is left after
+        cutting the run ``margin_deg`` before each loss found, once it holds (0 when it still lost
+        the object in the ``rounds``-th execution).
     """
     if sense not in (1, -1):
         raise ValueError(f"expected sense +1 or -1, got {sense}")
@@ -57,7 +59,7 @@ def held_steps(sim: PhysicsRollout, settled: SettledGrasp, joints: np.ndarray, n
         if k <= 0:
             return 0
         commanded = sense * step_deg * np.arange(k + 1)  # (k+1,)
-        res = sim.rotate(settled, joints[: k + 1], commanded, axis, normals=normals[: k + 1])
+        res = sim.rotate(settled, joints[: k + 1], commanded, axis, normals=None if normals is None else normals[: k + 1])
         if not res.dropped:
             return k
         k = min(k - 1, res.steps_run - margin)  # at least one step shorter
@@ -65,7 +67,7 @@ def held_steps(sim: PhysicsRollout, settled: SettledGrasp, joints: np.ndarray, n
 
 
 def physics_stops(objects: Sequence[ObjectSpec], grasps: Sequence[StartGrasp], run_grasp: Sequence[int],
-                  joints: torch.Tensor, normals: torch.Tensor, n_steps: torch.Tensor, axis: Sequence[int],
+                  joints: torch.Tensor, normals: torch.Tensor | None, n_steps: torch.Tensor, axis: Sequence[int],
                   sense: Sequence[int], step_deg: float, settings: PhysicsStopSettings,
                   progress: bool = False) -> torch.Tensor:
     """The steps each run keeps (:func:`held_steps`), every grasp settled once for all its runs.
@@ -73,7 +75,8 @@ def physics_stops(objects: Sequence[ObjectSpec], grasps: Sequence[StartGrasp], r
     Args:
         objects: the object of each grasp; grasps: the start grasps (G of them).
         run_grasp: (B,) the grasp each run starts from; joints: (B, T+1, F, J), normals: (B, T+1, F, 3)
-            the runs (rows past a run's stop are not read); n_steps: (B,) their accepted steps;
+            the runs (rows past a run's stop are not read; normals None: the rigid model's runs, squeezed
+            along the settled grasp's normals); n_steps: (B,) their accepted steps;
             axis, sense: (B,) each run's axis and sense.
         settings: the stop's settings (``enabled`` is the caller's to check).
         progress: a tqdm bar on a tty.
@@ -86,14 +89,15 @@ def physics_stops(objects: Sequence[ObjectSpec], grasps: Sequence[StartGrasp], r
     from tqdm.auto import tqdm
 
     b = len(run_grasp)
-    if not (len(axis) == len(sense) == b == joints.shape[0] == normals.shape[0] == n_steps.shape[0]):
+    nb = b if normals is None else normals.shape[0]
+    if not (len(axis) == len(sense) == b == joints.shape[0] == nb == n_steps.shape[0]):
         raise ValueError(f"expected B runs in run_grasp, joints, normals, n_steps, axis and sense, got {len(run_grasp)}, "
-                         f"{joints.shape[0]}, {normals.shape[0]}, {n_steps.shape[0]}, {len(axis)} and {len(sense)}")
+                         f"{joints.shape[0]}, {nb}, {n_steps.shape[0]}, {len(axis)} and {len(sense)}")
     if len(objects) != len(grasps):
         raise ValueError(f"expected one object per grasp, got {len(objects)} objects for {len(grasps)} grasps")
     physics = PhysicsSettings().with_contact(sliding=float(settings.sliding))
     q = joints.double().cpu().numpy()
-    nrm = normals.double().cpu().numpy()
+    nrm = None if normals is None else normals.double().cpu().numpy()
     kept = n_steps.clone().to(torch.int64)
     sims: dict[str, PhysicsRollout] = {}
     by_grasp: dict[int, list[int]] = {}
@@ -109,8 +113,8 @@ def physics_stops(objects: Sequence[ObjectSpec], grasps: Sequence[StartGrasp], r
             sim = sims[spec.name] = PhysicsRollout(spec, physics)
         settled = sim.settle(grasps[g])
         for i in runs:
-            kept[i] = held_steps(sim, settled, q[i], nrm[i], int(n_steps[i]), int(axis[i]), int(sense[i]), step_deg,
-                                 settings)
+            n_i = None if nrm is None else nrm[i]
+            kept[i] = held_steps(sim, settled, q[i], n_i, int(n_steps[i]), int(axis[i]), int(sense[i]), step_deg, settings)
             bar.update(1)
     bar.close()
     return kept

@@ -68,6 +68,9 @@ def test_physics_stops_matches_one_run_at_a_time(case, dataset):
     kept = physics_stops([spec], [grasp], [0, 0, 0], joints, nrm, steps, [axis] * 3, [1, 1, 1], 0.5, settings)
     want = [held_steps(sim, settled, opening, normals, N, axis, 1, 0.5, settings), N, 0]
     assert kept.tolist() == want and kept.dtype == torch.int64
+    # without normals (the rigid model's runs): the squeeze along the settled grasp's normals, turned
+    plain = physics_stops([spec], [grasp], [0], joints[:1], None, steps[:1], [axis], [1], 0.5, settings)
+    assert plain.tolist() == [held_steps(sim, settled, opening, None, N, axis, 1, 0.5, settings)]
     with pytest.raises(ValueError, match="B runs"):
         physics_stops([spec], [grasp], [0, 0], joints, nrm, steps, [axis] * 3, [1, 1, 1], 0.5, settings)
 
