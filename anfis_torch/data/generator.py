@@ -40,17 +40,23 @@ class PhysicsStopSettings:
             for; every other physics setting is ``PhysicsSettings()``'s).
         margin_deg: a run that loses the object ends this far before the step the loss was found at.
         rounds: how often a run is shortened and executed again before it keeps no step.
+        gravity: the palm orientations the check runs in (names of
+            :data:`anfis_torch.sim.settings.PALM_ORIENTATIONS`); a run keeps what holds in all of them.
     """
 
     enabled: bool = True
     sliding: float = 0.7
     margin_deg: float = 3.0
     rounds: int = 4
+    gravity: tuple[str, ...] = ("palm_up",)
 
     def __post_init__(self) -> None:
         if not (self.sliding > 0 and self.margin_deg >= 0 and self.rounds >= 1):
             raise ValueError(f"expected sliding > 0, margin_deg >= 0 and rounds >= 1, got {self.sliding}, "
                              f"{self.margin_deg} and {self.rounds}")
+        object.__setattr__(self, "gravity", tuple(str(g) for g in self.gravity))
+        if not self.gravity:
+            raise ValueError("expected at least one palm orientation for the physics stop, got none")
 
 
 @dataclass(frozen=True)

@@ -8,7 +8,8 @@ the planner is designed for, a few of its runs about Z lose the object although 
 
 The data generator knows the object, so it can ask the simulator (the real hand never could): it
 executes each run's joint trajectory in MuJoCo (:class:`~.rollout.PhysicsRollout`, every setting
-the default one but the sliding friction, ``PhysicsStopSettings.sliding``) and, where the object
+the default one but the sliding friction, ``PhysicsStopSettings.sliding``, and the palm
+orientation, each of ``PhysicsStopSettings.gravity`` in turn) and, where the object
 is lost, ends the run ``margin_deg`` before the step at which the loss was detected. The shortened
 run is executed again, and shortened again while it still loses the object (at most ``rounds``
 times; a run that never holds keeps no step). The data set records such a run's stop as
@@ -20,6 +21,7 @@ Shapes: B runs, T steps, F fingers, J joints.
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Sequence
 
 import numpy as np
@@ -29,7 +31,7 @@ from ..data.generator import PhysicsStopSettings
 from ..data.objects import ObjectSpec
 from .grasp import SettledGrasp, StartGrasp
 from .rollout import PhysicsRollout
-from .settings import PhysicsSettings
+from .settings import PhysicsSettings, gravity_vector
 
 __all__ = ["PhysicsStopSettings", "held_steps", "physics_stops"]
 
@@ -95,26 +97,34 @@ def physics_stops(objects: Sequence[ObjectSpec], grasps: Sequence[StartGrasp], r
                          f"{joints.shape[0]}, {nb}, {n_steps.shape[0]}, {len(axis)} and {len(sense)}")
     if len(objects) != len(grasps):
         raise ValueError(f"expected one object per grasp, got {len(objects)} objects for {len(grasps)} grasps")
-    physics = PhysicsSettings().with_contact(sliding=float(settings.sliding))
+    for name in settings.gravity:
+        gravity_vector(name)  # a clear error for a name that is no palm orientation
     q = joints.double().cpu().numpy()
     nrm = None if normals is None else normals.double().cpu().numpy()
     kept = n_steps.clone().to(torch.int64)
-    sims: dict[str, PhysicsRollout] = {}
     by_grasp: dict[int, list[int]] = {}
     for i, g in enumerate(run_grasp):
         if int(n_steps[i]) > 0:
             by_grasp.setdefault(int(g), []).append(i)
-    bar = tqdm(total=sum(map(len, by_grasp.values())), desc="physics stop", leave=False,
+    bar = tqdm(total=len(settings.gravity) * sum(map(len, by_grasp.values())), desc="physics stop", leave=False,
                disable=not (progress and sys.stderr.isatty()))
-    for g, runs in by_grasp.items():
-        spec = objects[g]
-        sim = sims.get(spec.name)
-        if sim is None or sim.obj != spec:
-            sim = sims[spec.name] = PhysicsRollout(spec, physics)
-        settled = sim.settle(grasps[g])
-        for i in runs:
-            n_i = None if nrm is None else nrm[i]
-            kept[i] = held_steps(sim, settled, q[i], n_i, int(n_steps[i]), int(axis[i]), int(sense[i]), step_deg, settings)
-            bar.update(1)
+    # a run keeps what holds in every orientation (a prefix of a run that held holds as well)
+    for name in settings.gravity:
+        physics = replace(PhysicsSettings(), gravity=name).with_contact(sliding=float(settings.sliding))
+        sims: dict[str, PhysicsRollout] = {}
+        for g, runs in by_grasp.items():
+            spec = objects[g]
+            sim = sims.get(spec.name)
+            if sim is None or sim.obj != spec:
+                sim = sims[spec.name] = PhysicsRollout(spec, physics)
+            settled = None
+            for i in runs:
+                if int(kept[i]) > 0:
+                    if settled is None:
+                        settled = sim.settle(grasps[g])
+                    n_i = None if nrm is None else nrm[i]
+                    kept[i] = held_steps(sim, settled, q[i], n_i, int(kept[i]), int(axis[i]), int(sense[i]), step_deg,
+                                         settings)
+                bar.update(1)
     bar.close()
     return kept

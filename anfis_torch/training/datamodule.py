@@ -24,7 +24,7 @@ import hashlib
 import json
 import logging
 from pathlib import Path
-from typing import Dict, Iterator, Optional, Tuple
+from typing import Dict, Iterator, Optional, Sequence, Tuple
 
 import lightning as L
 import numpy as np
@@ -60,16 +60,17 @@ _PP_FINGER = np.arange(9) // 3
 _IK_FINGER = np.arange(12) // 4
 
 
-def _generator_settings(sequences_per_axis: int, physics_stop: bool) -> GeneratorSettings:
-    return GeneratorSettings(sequences_per_axis=sequences_per_axis, physics_stop=PhysicsStopSettings(enabled=bool(physics_stop)))
+def _generator_settings(sequences_per_axis: int, physics_stop: bool, physics_stop_gravity: Sequence[str]) -> GeneratorSettings:
+    stop = PhysicsStopSettings(enabled=bool(physics_stop), gravity=tuple(physics_stop_gravity))
+    return GeneratorSettings(sequences_per_axis=sequences_per_axis, physics_stop=stop)
 
 
 def dataset_cache_path(cache_dir: Path, seed: int, sequences_per_axis: int = 5, clean: str = DEFAULT_CLEANING,
-                       physics_stop: bool = True) -> Path:
+                       physics_stop: bool = True, physics_stop_gravity: Sequence[str] = ("palm_up",)) -> Path:
     """Where :func:`cached_dataset` keeps the data set of these settings (a digest of them names the file)."""
     if clean not in CLEANING:
         raise ValueError(f"expected clean one of {CLEANING}, got {clean!r}")
-    settings = _generator_settings(sequences_per_axis, physics_stop)
+    settings = _generator_settings(sequences_per_axis, physics_stop, physics_stop_gravity)
     key = json.dumps({"settings": settings.to_dict(), "seed": seed, "clean": clean}, sort_keys=True,
                      default=str)
     digest = hashlib.sha256(key.encode()).hexdigest()[:12]
@@ -77,17 +78,19 @@ def dataset_cache_path(cache_dir: Path, seed: int, sequences_per_axis: int = 5, 
 
 
 def cached_dataset(cache_dir: Path, seed: int, sequences_per_axis: int = 5,
-                   clean: str = DEFAULT_CLEANING, progress: bool = False, physics_stop: bool = True) -> Tuple[Dataset, Path]:
+                   clean: str = DEFAULT_CLEANING, progress: bool = False, physics_stop: bool = True,
+                   physics_stop_gravity: Sequence[str] = ("palm_up",)) -> Tuple[Dataset, Path]:
     """The generated data set for these settings, from the cache or made (and cached) now.
 
     ``clean``: one of :data:`~anfis_torch.data.clean.CLEANING` (default ``"none"``);
-    ``physics_stop``: the generator's physics stop (``GeneratorSettings.physics_stop``) on or off.
+    ``physics_stop``: the generator's physics stop (``GeneratorSettings.physics_stop``) on or off,
+    ``physics_stop_gravity``: the palm orientations it checks.
     A cached file that does not load (truncated, changed after it was written: its
     checksum, values that fail :meth:`Dataset.validate`) is made again, with a
     warning naming the reason.
     """
-    path = dataset_cache_path(cache_dir, seed, sequences_per_axis, clean, physics_stop)
-    settings = _generator_settings(sequences_per_axis, physics_stop)
+    path = dataset_cache_path(cache_dir, seed, sequences_per_axis, clean, physics_stop, physics_stop_gravity)
+    settings = _generator_settings(sequences_per_axis, physics_stop, physics_stop_gravity)
     if path.exists():
         try:
             return Dataset.load(path, require_checksum=True), path
@@ -204,6 +207,7 @@ class RotationDataModule(L.LightningDataModule):
         sequences_per_axis: initial grasps per object and axis (paper: 5).
         physics_stop: the generated runs end before MuJoCo at sliding 0.7 loses the object
             (:mod:`anfis_torch.sim.stop`); off: at the analytical planner's checks alone (the paper).
+        physics_stop_gravity: the palm orientations the physics stop checks (all must hold).
         val_source: ``"sequences"`` (of the training objects) or ``"none"``.
         val_fraction: share of training sequences held out when ``val_source="sequences"``.
         clean: box-whisker outlier replacement on the generated data (the paper's cleaning) with
@@ -226,7 +230,8 @@ class RotationDataModule(L.LightningDataModule):
                  cache_dir: str = "data_cache", seed: int = 0, sequences_per_axis: int = 5,
                  val_source: str = "sequences", val_fraction: float = 0.2, clean: str = DEFAULT_CLEANING, pp_residual: bool = True, pp_frame: str = "centroid",
                  ik_jitter_copies: int = 2, ik_jitter_mm: float = 5.0, chunk: int = 2048,
-                 dtype: str = "float64", pp_reversed: bool = True, physics_stop: bool = True) -> None:
+                 dtype: str = "float64", pp_reversed: bool = True, physics_stop: bool = True,
+                 physics_stop_gravity: Sequence[str] = ("palm_up",)) -> None:
         super().__init__()
         if val_source not in ("sequences", "none"):
             raise ValueError(f"expected val_source 'sequences' (of the training objects) or 'none', got {val_source!r}; "
@@ -244,6 +249,7 @@ class RotationDataModule(L.LightningDataModule):
         self.seed = seed
         self.sequences_per_axis = sequences_per_axis
         self.physics_stop = bool(physics_stop)
+        self.physics_stop_gravity = tuple(str(g) for g in physics_stop_gravity)
         self.val_source = val_source
         self.val_fraction = val_fraction
         self.clean = clean
@@ -263,7 +269,8 @@ class RotationDataModule(L.LightningDataModule):
             self.dataset, self.dataset_path = load_dataset(self.path), Path(self.path)
         else:
             self.dataset, self.dataset_path = cached_dataset(Path(self.cache_dir), self.seed, self.sequences_per_axis,
-                                                             self.clean, physics_stop=self.physics_stop)
+                                                             self.clean, physics_stop=self.physics_stop,
+                                                             physics_stop_gravity=self.physics_stop_gravity)
         train_all, self.test = split_leave_one_object_out(self.dataset, self.test_object)
         self.train, self.val = self._split_val(train_all)
         arrays = {split: bank_arrays(ds, self.pp_residual, self.pp_frame, self.pp_reversed)

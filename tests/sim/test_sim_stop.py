@@ -73,6 +73,31 @@ def test_physics_stops_matches_one_run_at_a_time(case, dataset):
     assert plain.tolist() == [held_steps(sim, settled, opening, None, N, axis, 1, 0.5, settings)]
     with pytest.raises(ValueError, match="B runs"):
         physics_stops([spec], [grasp], [0, 0], joints, nrm, steps, [axis] * 3, [1, 1, 1], 0.5, settings)
+    with pytest.raises(ValueError, match="palm orientation"):
+        physics_stops([spec], [grasp], [0], joints[:1], nrm[:1], steps[:1], [axis], [1], 0.5,
+                      PhysicsStopSettings(gravity=("palm_sideways",)))
+
+
+def test_every_palm_orientation_must_hold(case, dataset):
+    """With two orientations a run keeps a part that holds in both: at most what palm up alone keeps,
+    and executed palm down (gravity pulling the object out of the grasp) it holds as well."""
+    from dataclasses import replace
+
+    from anfis_torch.sim import PhysicsSettings
+
+    _, _, axis, holding, opening, normals = case
+    spec, grasp = dataset.object_spec(int(dataset.seq_object[0])), StartGrasp.from_dataset(dataset, 0)
+    joints = torch.as_tensor(np.stack([opening, holding]))
+    nrm = torch.as_tensor(np.stack([normals] * 2))
+
+    def kept(gravity):
+        return physics_stops([spec], [grasp], [0, 0], joints, nrm, torch.tensor([N, N]), [axis] * 2, [1, 1], 0.5,
+                             PhysicsStopSettings(margin_deg=1.0, gravity=gravity)).tolist()
+
+    up, both = kept(("palm_up",)), kept(("palm_up", "palm_down"))
+    assert both[1] == N and 0 < both[0] <= up[0]
+    down = PhysicsRollout(spec, replace(PhysicsSettings(), gravity="palm_down").with_contact(sliding=0.7))
+    assert not _drops(down, down.settle(grasp), opening, normals, axis, both[0])[0]
 
 
 def test_the_default_data_set_records_its_physics_stops(dataset):
@@ -90,7 +115,7 @@ def test_the_default_data_set_records_its_physics_stops(dataset):
         assert set(dataset.step[rows].tolist()) == set(range(int(dataset.seq_steps[s, c])))
 
 
-@pytest.mark.parametrize("bad", [{"sliding": 0.0}, {"margin_deg": -1.0}, {"rounds": 0}])
+@pytest.mark.parametrize("bad", [{"sliding": 0.0}, {"margin_deg": -1.0}, {"rounds": 0}, {"gravity": ()}])
 def test_settings_refuse_nonsense(bad):
-    with pytest.raises(ValueError, match="expected sliding > 0"):
+    with pytest.raises(ValueError, match="expected sliding > 0|expected at least one palm orientation"):
         PhysicsStopSettings(**bad)
