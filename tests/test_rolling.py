@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 import torch
 
@@ -77,3 +78,27 @@ def test_rolling_needs_the_objects_and_rigid_does_not(hand, planner, grasp):
     rigid = AnalyticalPlanner(hand, AnalyticalSettings(contact="rigid"))
     res = rigid.step(p, q, 0, 1, area0=grasp_area(p))
     assert res.objects is None and res.p_next.shape == p.shape
+
+
+def test_rolling_rollout_of_a_batch_equals_one_grasp_at_a_time(default_dataset):
+    """The data set plans all its runs in one batch, the evaluation a few at a time: a grasp's run
+    must not depend on the others in its batch. The rolling step's Newton iterations freeze a finger
+    whose contact met its target; before, they ran on while any row of the batch had not, and every
+    extra IK call moved the joints along the finger's null space (the default data set's first two
+    sphere X grasps, 30 steps: 1.6e-4 rad apart as a pair; every forward run of the 120-run batch
+    up to 1.7e-3 rad from its run alone)."""
+    from anfis_torch.planning.contact import Objects
+
+    ds = default_dataset
+    planner = AnalyticalPlanner(AllegroHand(dtype=torch.float64))
+    seqs = [int(s) for s in np.nonzero((ds.seq_object == 0) & (ds.seq_axis == 0))[0][[0, 4]]]
+    spec = ds.object_spec(0)
+    p0, q0 = torch.as_tensor(ds.seq_p0[seqs]), torch.as_tensor(ds.seq_q0[seqs])
+    objects = spec.objects(torch.as_tensor(ds.seq_centre[seqs]), torch.as_tensor(ds.seq_rot[seqs]))
+    batch = planner.rollout(p0, q0, 0, 1, max_steps=30, objects=objects)
+    for b in range(len(seqs)):
+        alone = Objects(*(getattr(objects, f)[b : b + 1] for f in ("shape", "size", "centre", "rot")))
+        one = planner.rollout(p0[b : b + 1], q0[b : b + 1], 0, 1, max_steps=30, objects=alone)
+        k = int(one.n_steps[0])
+        assert k == int(batch.n_steps[b]) > 20
+        assert float((one.q[0, : k + 1] - batch.q[b, : k + 1]).abs().max()) <= 1e-12, b

@@ -563,19 +563,27 @@ class AnalyticalPlanner:
         c_target = pivot + torch.matmul(p - pivot, rmat.transpose(-1, -2))
         q_next, p_next, residual = q, p, torch.zeros_like(p[..., 0])
         err = torch.full_like(residual, float("inf"))
+        # a finger whose contact point meets its target stays as it is while the others iterate, so
+        # each finger's step does not depend on the rest of the batch (every IK call also pulls the
+        # joints along the finger's null space: more calls, another posture)
+        open_ = torch.ones_like(residual, dtype=torch.bool)  # (B, F) still iterating
         for _ in range(self.settings.rolling_iters):
-            q_next, p_next, _, _ = dls_ik(c_target, q_next, t.q_rest, t.lower, t.upper, chain, self.ik_options)
+            q_new, p_new, _, _ = dls_ik(c_target, q_next, t.q_rest, t.lower, t.upper, chain, self.ik_options)
+            q_next = torch.where(open_[..., None], q_new, q_next)
+            p_next = torch.where(open_[..., None], p_new, p_next)
             residual = torch.linalg.vector_norm(c_target - p_next, dim=-1)
             m_now, jac_m = fk_jacobian(q_next, chain_m)  # (B, F, 3), (B, F, 3, J)
             slip = m_target - m_now  # (B, F, 3)
             err = torch.linalg.vector_norm(slip, dim=-1)
-            if bool((err < 0.1 * opt.contact_tol).all()):
+            open_ = open_ & (err >= 0.1 * opt.contact_tol)
+            if not bool(open_.any()):
                 break
             # Newton on c*: along the IK's postures dq = J_c^+ dc, so dm = J_m J_c^+ dc
             _, jac_c = fk_jacobian(q_next, chain)
             jc_t = jac_c.transpose(-1, -2)  # (B, F, J, 3)
             dm_dc = torch.matmul(jac_m, torch.matmul(jc_t, torch.linalg.inv(torch.matmul(jac_c, jc_t))))  # (B, F, 3, 3)
-            c_target = c_target + torch.linalg.solve(dm_dc, slip[..., None])[..., 0]
+            step = torch.linalg.solve(dm_dc, slip[..., None])[..., 0]
+            c_target = c_target + torch.where(open_[..., None], step, torch.zeros_like(step))
         moved = objects.moved(rmat, pivot[:, 0])
         _, tip_rot = fk_pose(q_next, chain)
         friction, contact_dir, gap = self._contact_terms(p_next, tip_rot, moved)
