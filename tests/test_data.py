@@ -280,3 +280,12 @@ def test_physics_stop_keeps_a_prefix_of_every_run(hand: AllegroHand):
     assert np.array_equal(on.q_next[i], off.q_next[j]) and np.array_equal(on.p_next[i], off.p_next[j])
     assert on.metadata["timing_s"]["physics_stop"] > 0 and off.metadata["timing_s"]["physics_stop"] == 0
     assert dataset_cache_path("c", 0, 1, "none") != dataset_cache_path("c", 0, 1, "none", physics_stop=False)
+
+
+def test_the_data_cache_key_carries_the_generator_version(monkeypatch):
+    """A cached data set made by older code (another GENERATOR_VERSION) is not read as this code's."""
+    from anfis_torch.training import datamodule
+
+    now = datamodule.dataset_cache_path("c", 0)
+    monkeypatch.setattr(datamodule, "GENERATOR_VERSION", datamodule.GENERATOR_VERSION + 1)
+    assert datamodule.dataset_cache_path("c", 0) != now

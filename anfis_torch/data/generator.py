@@ -26,7 +26,12 @@ from ..planning.contact import Objects
 from .dataset import SENSES, Dataset
 from .objects import DEFAULT_OBJECTS, GraspSamplerSettings, ObjectSpec, sample_grasps
 
-__all__ = ["GeneratorSettings", "PhysicsStopSettings", "generate_dataset"]
+__all__ = ["GENERATOR_VERSION", "GeneratorSettings", "PhysicsStopSettings", "generate_dataset"]
+
+#: Bumped whenever the same settings and seed give other data (a fix in the planner or the
+#: physics stop); part of the data cache's key, so a cached data set of older code is not reused.
+#: 2: the rolling step independent of its batch, and the physics stop.
+GENERATOR_VERSION: int = 2
 
 
 @dataclass(frozen=True)
@@ -198,6 +203,7 @@ def _generate(settings: GeneratorSettings, seed: int, hand: AllegroHand, progres
     ds.metadata.update(
         {
             "generator": "anfis_torch.data.generate",
+            "generator_version": GENERATOR_VERSION,
             "settings": settings.to_dict(),
             "seed": int(seed),
             "versions": _versions(),

@@ -36,7 +36,7 @@ from ..checks import parse_dtype
 from ..distributed import ShardSampler, rank_and_world
 from ..data.clean import CLEANING, DEFAULT_CLEANING, apply_cleaning
 from ..data.dataset import Dataset, DatasetFormatError, load_dataset, split_leave_one_object_out
-from ..data.generator import GeneratorSettings, PhysicsStopSettings, generate_dataset
+from ..data.generator import GENERATOR_VERSION, GeneratorSettings, PhysicsStopSettings, generate_dataset
 from ..data.ik_workspace import jittered_ik_samples
 from ..hand import AllegroHand, IKSettings
 from ..geometry import AXES
@@ -71,7 +71,8 @@ def dataset_cache_path(cache_dir: Path, seed: int, sequences_per_axis: int = 5, 
     if clean not in CLEANING:
         raise ValueError(f"expected clean one of {CLEANING}, got {clean!r}")
     settings = _generator_settings(sequences_per_axis, physics_stop, physics_stop_gravity)
-    key = json.dumps({"settings": settings.to_dict(), "seed": seed, "clean": clean}, sort_keys=True,
+    key = json.dumps({"settings": settings.to_dict(), "seed": seed, "clean": clean, "version": GENERATOR_VERSION},
+                     sort_keys=True,
                      default=str)
     digest = hashlib.sha256(key.encode()).hexdigest()[:12]
     return Path(cache_dir) / f"allegro_rotations_{digest}.npz"
