@@ -61,6 +61,9 @@ def summarize_folds(reports: Sequence[dict]) -> tuple[dict, str]:
                 "rotation_error_deg": cl["rotation_error_deg"], "grasp_distortion_mm": cl["grasp_distortion_mm"],
                 "limit_violations": cl["limit_violations"],
                 "reached_deg": cl["reached_deg"], "reference_reached_deg": rep["closed_loop"][axis]["analytical"]["reached_deg"],
+                # the analytical runs the data set's physics stop ended (sim/stop.py): no fingertip check sees them
+                "physics_stops": sum(r.get("reference_stop_reason") == "physics"
+                                     for r in rep["closed_loop"][axis].get("per_run", [])),
                 "analytical_contact_spin": rep["closed_loop"][axis]["analytical"].get("contact_spin_share"),
                 "anfis_contact_spin": cl.get("contact_spin_share"),
                 "cycle_drift_mm": cl.get("cycle_drift_mm"),
@@ -104,6 +107,7 @@ def summarize_folds(reports: Sequence[dict]) -> tuple[dict, str]:
         goals["rotation_error_max_deg"] = max(r["rotation_error_deg"] for r in rows)
         goals["grasp_distortion_max_mm"] = max(r["grasp_distortion_mm"] for r in rows)
         goals["limit_violations"] = sum(r["limit_violations"] for r in rows)
+        goals["physics_stops"] = sum(r["physics_stops"] for r in rows)
         goals["ik_mse_max_rad2"] = max(r["ik_mse_rad2"] for r in rows)
     return {"rows": rows, "goals": goals}, _markdown(rows, goals)
 
@@ -117,12 +121,14 @@ def _markdown(rows: list[dict], goals: dict) -> str:
              "## Kinematic closed loop (learned planner against the analytical one, full range)", "",
              "Cycle drift: the learned planner's largest fingertip distance from the start after five 10° "
              "out-and-back cycles.", "",
-             "| held out | axis | IK MSE rad² | analytical reaches ° | learned reaches ° | stop agreement | "
+             "Physics stops: analytical runs the data set's physics check ended (MuJoCo at μ 0.7 would lose the "
+             "object further on; docs/analytical_planner.md).", "",
+             "| held out | axis | IK MSE rad² | analytical reaches ° | physics stops | learned reaches ° | stop agreement | "
              "max rotation error ° | grasp distortion mm | limit violations | cycle drift mm |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['object']} | {r['axis']} | {r['ik_mse_rad2']:.2e} | {r['reference_reached_deg']:.1f} | "
-                     f"{r['reached_deg']:.1f} | {r['stop_agreement'] * 100:.0f} % of {r['runs']} | "
+                     f"{r['physics_stops']} | {r['reached_deg']:.1f} | {r['stop_agreement'] * 100:.0f} % of {r['runs']} | "
                      f"{r['rotation_error_deg']:.2f} | {r['grasp_distortion_mm']:.2f} | {r['limit_violations']} | "
                      f"{_f(r.get('cycle_drift_mm'), '{:.4f}')} |")
     turns = [r for r in rows if r.get("tip_turn_data") is not None]
@@ -168,7 +174,8 @@ def _markdown(rows: list[dict], goals: dict) -> str:
             lines.append(f"* {planner}: ratio 0.9–1.1 on {g['ratio_0.9_1.1_pairs']}/{g['pairs']} object-axis pairs "
                          f"(goal ≥ 10), below 0.5 on {g['ratio_below_0.5_pairs']} (goal 0), {g['dropped']} grasps dropped "
                          f"(goal 0), off-axis up to {g['off_axis_max_deg']:.1f}° (goal ≤ 5)" + (f"; {fr}" if fr else ""))
-        lines.append(f"* stop agreement {goals['stop_agreement'] * 100:.0f} % of the held-out runs (goal ≥ 90 %); "
+        lines.append(f"* stop agreement {goals['stop_agreement'] * 100:.0f} % of the held-out runs (goal ≥ 90 %; "
+                     f"the physics stop ended {goals['physics_stops']} of the analytical runs); "
                      f"rotation error up to {goals['rotation_error_max_deg']:.2f}° (goal ≤ 1), grasp distortion up to "
                      f"{goals['grasp_distortion_max_mm']:.2f} mm (goal ≤ 1), {goals['limit_violations']} joint-limit "
                      f"violations (goal 0); held-out IK MSE up to {goals['ik_mse_max_rad2']:.2e} rad² (goal ≤ 1.8e-5)")

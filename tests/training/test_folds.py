@@ -33,7 +33,13 @@ def test_goals_are_counted_over_the_folds(tmp_path):
     assert g["anfis"]["ratio_0.9_1.1_pairs"] == 3 and g["anfis"]["ratio_below_0.5_pairs"] == 3
     assert g["anfis"]["dropped"] == 3 and g["analytical"]["ratio_0.9_1.1_pairs"] == 6
     assert g["anfis"]["friction"]["0.7"]["ratio_0.8_1.25_pairs"] == 0
-    assert "| egg | Z |" in md and "stop agreement 50 %" in md
+    assert "| egg | Z |" in md and "stop agreement 50 % of the held-out runs (goal ≥ 90 %; the physics stop ended 0" in md
+    # the analytical runs the data set's physics stop ended are counted per row and over the folds
+    stopped = json.loads(json.dumps(reports[1]))
+    stopped["closed_loop"]["Y"]["per_run"][0]["reference_stop_reason"] = "physics"
+    d2, md2 = summarize_folds([reports[0], stopped])
+    assert [r["physics_stops"] for r in d2["rows"]] == [0, 0, 0, 0, 1, 0] and d2["goals"]["physics_stops"] == 1
+    assert "| egg | Y | 1.00e-05 | 10.0 | 1 | 12.0 |" in md2
     assert "| – / – | – |" in md  # reports without contact spin and link contacts (older runs)
     rep = json.loads(json.dumps(reports[0]))
     rep["closed_loop"]["Z"] = dict(rep["closed_loop"]["Z"], analytical={"reached_deg": 10.0, "contact_spin_share": 0.97},
