@@ -3,7 +3,7 @@
     python -m anfis_torch.data.generate --out data/allegro_rotations.npz [--seed 0] [--csv]
 
 Runs :func:`anfis_torch.data.generate_dataset` (4 objects x 15 sequences x 2
-runs), optionally replaces box-whisker outliers by interpolation within their run
+runs, each ended before MuJoCo would lose the object: the physics stop), optionally replaces box-whisker outliers by interpolation within their run
 (``--clean run`` or ``dataset``; the default ``none`` keeps the raw samples, as the
 training does), writes the .npz, the .json metadata
 beside it and optionally the .csv, and prints counts, stop reasons, timings and
@@ -49,7 +49,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"wrote {ds.to_csv(path.with_suffix('.csv'))}")
     t = ds.metadata["timing_s"]
     print(f"{raw_counts['total']} samples, {ds.n_sequences} sequences x 2 runs; "
-          f"grasps {t['grasps']:.2f} s, rollout {t['rollout']:.2f} s, total {t['total']:.2f} s")
+          f"grasps {t['grasps']:.2f} s, rollout {t['rollout']:.2f} s, physics stop {t.get('physics_stop', 0.0):.2f} s, "
+          f"total {t['total']:.2f} s")
     print("samples per object:", json.dumps(raw_counts["per_object"]), " per axis:", json.dumps(raw_counts["per_axis"]))
     reasons: dict[str, int] = {}
     for r in raw_counts["runs"]:
