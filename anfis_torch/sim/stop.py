@@ -31,7 +31,7 @@ from ..data.generator import PhysicsStopSettings
 from ..data.objects import ObjectSpec
 from .grasp import SettledGrasp, StartGrasp
 from .rollout import PhysicsRollout
-from .settings import PhysicsSettings, gravity_vector
+from .settings import PhysicsSettings
 
 __all__ = ["PhysicsStopSettings", "held_steps", "physics_stops"]
 
@@ -97,8 +97,9 @@ def physics_stops(objects: Sequence[ObjectSpec], grasps: Sequence[StartGrasp], r
                          f"{joints.shape[0]}, {nb}, {n_steps.shape[0]}, {len(axis)} and {len(sense)}")
     if len(objects) != len(grasps):
         raise ValueError(f"expected one object per grasp, got {len(objects)} objects for {len(grasps)} grasps")
-    for name in settings.gravity:
-        gravity_vector(name)  # a clear error for a name that is no palm orientation
+    # one physics per orientation, made first: a bad orientation name fails before any simulation
+    physics = [replace(PhysicsSettings(), gravity=name).with_contact(sliding=float(settings.sliding))
+               for name in settings.gravity]
     q = joints.double().cpu().numpy()
     nrm = None if normals is None else normals.double().cpu().numpy()
     kept = n_steps.clone().to(torch.int64)
@@ -106,17 +107,15 @@ def physics_stops(objects: Sequence[ObjectSpec], grasps: Sequence[StartGrasp], r
     for i, g in enumerate(run_grasp):
         if int(n_steps[i]) > 0:
             by_grasp.setdefault(int(g), []).append(i)
-    bar = tqdm(total=len(settings.gravity) * sum(map(len, by_grasp.values())), desc="physics stop", leave=False,
+    bar = tqdm(total=len(physics) * sum(map(len, by_grasp.values())), desc="physics stop", leave=False,
                disable=not (progress and sys.stderr.isatty()))
     # a run keeps what holds in every orientation (a prefix of a run that held holds as well)
-    for name in settings.gravity:
-        physics = replace(PhysicsSettings(), gravity=name).with_contact(sliding=float(settings.sliding))
-        sims: dict[str, PhysicsRollout] = {}
+    for ps in physics:
+        sims: dict[ObjectSpec, PhysicsRollout] = {}
         for g, runs in by_grasp.items():
-            spec = objects[g]
-            sim = sims.get(spec.name)
-            if sim is None or sim.obj != spec:
-                sim = sims[spec.name] = PhysicsRollout(spec, physics)
+            sim = sims.get(objects[g])
+            if sim is None:  # one compiled scene per object and orientation
+                sim = sims[objects[g]] = PhysicsRollout(objects[g], ps)
             settled = None
             for i in runs:
                 if int(kept[i]) > 0:

@@ -68,12 +68,14 @@ def _generator_settings(sequences_per_axis: int, physics_stop: bool, physics_sto
 def dataset_cache_path(cache_dir: Path, seed: int, sequences_per_axis: int = 5, clean: str = DEFAULT_CLEANING,
                        physics_stop: bool = True, physics_stop_gravity: Sequence[str] = ("palm_up",)) -> Path:
     """Where :func:`cached_dataset` keeps the data set of these settings (a digest of them names the file)."""
+    return _cache_path(cache_dir, _generator_settings(sequences_per_axis, physics_stop, physics_stop_gravity), seed, clean)
+
+
+def _cache_path(cache_dir: Path, settings: GeneratorSettings, seed: int, clean: str) -> Path:
     if clean not in CLEANING:
         raise ValueError(f"expected clean one of {CLEANING}, got {clean!r}")
-    settings = _generator_settings(sequences_per_axis, physics_stop, physics_stop_gravity)
     key = json.dumps({"settings": settings.to_dict(), "seed": seed, "clean": clean, "version": GENERATOR_VERSION},
-                     sort_keys=True,
-                     default=str)
+                     sort_keys=True, default=str)
     digest = hashlib.sha256(key.encode()).hexdigest()[:12]
     return Path(cache_dir) / f"allegro_rotations_{digest}.npz"
 
@@ -90,8 +92,8 @@ def cached_dataset(cache_dir: Path, seed: int, sequences_per_axis: int = 5,
     checksum, values that fail :meth:`Dataset.validate`) is made again, with a
     warning naming the reason.
     """
-    path = dataset_cache_path(cache_dir, seed, sequences_per_axis, clean, physics_stop, physics_stop_gravity)
     settings = _generator_settings(sequences_per_axis, physics_stop, physics_stop_gravity)
+    path = _cache_path(Path(cache_dir), settings, seed, clean)
     if path.exists():
         try:
             return Dataset.load(path, require_checksum=True), path
