@@ -46,8 +46,8 @@ from ..hand import AllegroHand
 from ..planning import ANFISPlanner, AnalyticalPlanner, StopReason
 from ..planning.contact import Objects
 
-__all__ = ["IK_NAMES", "NORMAL_NAMES", "PP_NAMES", "Run", "closed_loop", "contact_spin", "cycle_drift", "one_step_errors",
-           "physics_stops", "rollout_analytical", "rollout_learned", "tip_turn_per_step"]
+__all__ = ["IK_NAMES", "NORMAL_NAMES", "PP_NAMES", "Run", "closed_loop", "contact_spin", "cycle_drift", "dataset_physics_stops",
+           "one_step_errors", "rollout_analytical", "rollout_learned", "tip_turn_per_step"]
 
 PP_NAMES = [f"f{f + 1}_{c}" for f in range(3) for c in "xyz"]
 IK_NAMES = [f"f{f + 1}_q{j + 1}" for f in range(3) for j in range(4)]
@@ -183,14 +183,14 @@ def rollout_analytical(analytical: AnalyticalPlanner, p0: Tensor, q0: Tensor, ob
                        sense: int, n: int, physics_stop: Optional[Tensor] = None) -> Run:
     """The analytical planner from ``p0 (B, F, 3)``, ``q0 (B, F, J)`` holding ``objects``; a run
     ends after ``physics_stop (B,)`` steps where that comes first (:data:`StopReason.PHYSICS`:
-    where the data set's physics check ended it, :func:`physics_stops`)."""
+    where the data set's physics check ended it, :func:`dataset_physics_stops`)."""
     r = analytical.rollout(p0.double(), q0.double(), axis, sense, max_steps=n, objects=objects)
     if physics_stop is not None:
         r = r.cut(physics_stop, StopReason.PHYSICS)
     return Run(r.p, r.q, r.p, r.normal, r.n_steps, r.reason)
 
 
-def physics_stops(dataset: Dataset, sequences: Sequence[int]) -> Tensor:
+def dataset_physics_stops(dataset: Dataset, sequences: Sequence[int]) -> Tensor:
     """(B, 2) where the data set's physics check (:mod:`anfis_torch.sim.stop`) ended each of
     ``sequences``' runs (columns sense +1, -1), in steps; a run it did not end gets its
     ``int64`` maximum. The analytical planner is deterministic: from the same start grasp it
@@ -301,7 +301,7 @@ def closed_loop(planner: ANFISPlanner, hand: AllegroHand, analytical: Analytical
         grasps: ``{axis: (p0 (B, F, 3), q0 (B, F, J), objects)}`` initial grasps and held objects per axis.
         max_angle_deg: (3,) largest rotation about X, Y, Z.
         stop_tol_deg: the learned planner's stop agrees within this angle.
-        physics: ``{axis: (B, 2)}`` the data set's physics stops of the grasps (:func:`physics_stops`),
+        physics: ``{axis: (B, 2)}`` the data set's physics stops of the grasps (:func:`dataset_physics_stops`),
             where the analytical planner's runs end when they get there (None: its checks alone).
 
     Returns:

@@ -40,7 +40,7 @@ from ..planning import ANFISPlanner, AnalyticalPlanner, AnalyticalSettings, Feas
 from ..threads import intra_op_threads
 from .checkpoint import EpochCheckpoint
 from .datamodule import PP_BANKS, RotationDataModule
-from .evaluation import Run, closed_loop, one_step_errors, physics_stops, tip_turn_per_step
+from .evaluation import Run, closed_loop, dataset_physics_stops, one_step_errors, tip_turn_per_step
 from .export import export_planner, export_planner_pt2, save_banks
 from .figures import (figure_image, plot_joint_trajectories, plot_mf_banks, plot_physics_rotation,
                       plot_predicted_vs_expected, plot_stop_agreement, plot_trajectories)
@@ -208,7 +208,7 @@ def held_out_runs(planner: ANFISPlanner, hand: AllegroHand, analytical: Analytic
             stage(f"closed loop {AXES[axis]}")
         lo, ru = closed_loop(planner, hand, analytical, {axis: grasps[axis]}, max_angle, analytical.settings.step_deg,
                              float(evaluation["stop_tol_deg"]), senses,
-                             physics={axis: physics_stops(dm.dataset, sequences[axis])})
+                             physics={axis: dataset_physics_stops(dm.dataset, sequences[axis])})
         loop.update(lo)
         runs.update(ru)
     return loop, runs, sequences

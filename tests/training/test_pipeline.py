@@ -275,7 +275,7 @@ def test_a_planner_that_overshoots_its_feasible_range_is_stopped(smoke_run):
 
 def test_the_analytical_reference_stops_where_the_data_sets_physics_check_did(smoke_run, smoke_cache):
     """``closed_loop(physics=...)``: the analytical planner's runs end at the data set's physics stops
-    (reason ``physics``, the reference stop there), runs without one as before; ``physics_stops``
+    (reason ``physics``, the reference stop there), runs without one as before; ``dataset_physics_stops``
     reads them from the sequence table."""
     import dataclasses
 
@@ -284,7 +284,7 @@ def test_the_analytical_reference_stops_where_the_data_sets_physics_check_did(sm
     from anfis_torch.hand import AllegroHand
     from anfis_torch.planning import AnalyticalPlanner, StopReason
     from anfis_torch.training import load_run
-    from anfis_torch.training.evaluation import closed_loop, physics_stops
+    from anfis_torch.training.evaluation import closed_loop, dataset_physics_stops
     from anfis_torch.training.pipeline import evaluation_grasps
 
     out, _ = smoke_run
@@ -298,7 +298,7 @@ def test_the_analytical_reference_stops_where_the_data_sets_physics_check_did(sm
     reason[:, 0] = np.where(reason[:, 0] == int(StopReason.PHYSICS), int(StopReason.MAX_ANGLE), reason[:, 0])
     reason[seq, 0], steps[seq, 0] = int(StopReason.PHYSICS), 3
     marked = dataclasses.replace(ds, seq_reason=reason, seq_steps=steps)
-    stops = physics_stops(marked, seqs[axis])
+    stops = dataset_physics_stops(marked, seqs[axis])
     big = torch.iinfo(torch.int64).max
     assert stops[0, 0] == 3 and (stops[1:, 0] == big).all()
     with torch.no_grad():
