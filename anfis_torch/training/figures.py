@@ -165,7 +165,9 @@ def plot_fold_physics(rows, path: Path, bands: Mapping[str, tuple], top: float =
     shaded; the number of dropped grasps in red above the pair (analytical / ANFIS); ratios
     outside ``[0, top]`` drawn at the edge as triangles.
     """
-    mus = sorted({k.split("_mu")[1] for r in rows for k in r if "_ratio_mu" in k}, key=float)
+    from .folds import frictions
+
+    mus = frictions(rows)
     panels = [("", "default contact", bands["default"])] + [
         (f"_mu{mu}", f"sliding friction {mu}", bands["other"]) for mu in mus]
     fig = Figure(figsize=(13, 2.9 * len(panels)), layout="constrained")

@@ -25,7 +25,7 @@ from hydra.experimental.callback import Callback
 from ..geometry import AXES
 from ..io import write_json, write_text
 
-__all__ = ["FoldSummary", "RATIO_BANDS", "main", "merged_stops", "summarize_folds", "write_summary"]
+__all__ = ["FoldSummary", "RATIO_BANDS", "frictions", "main", "merged_stops", "summarize_folds", "write_summary"]
 
 log = logging.getLogger(__name__)
 
@@ -41,6 +41,12 @@ def _reports(sweep_dir: Path) -> list[dict]:
 #: the physics goals' bands of the object's rotation over the commanded one (issue 11): at the
 #: default contact, and at the other frictions (``physics.sliding_sweep``)
 RATIO_BANDS = {"default": (0.9, 1.1), "other": (0.8, 1.25)}
+
+
+def frictions(rows: Sequence[dict]) -> list[str]:
+    """The other frictions (``physics.sliding_sweep``) of :func:`summarize_folds`'s rows, as their
+    keys' suffixes (``"0.7"``, ``"1.5"``), in increasing friction."""
+    return sorted({k.split("_mu")[1] for r in rows for k in r if "_ratio_mu" in k}, key=float)
 
 
 def _ratio_ok(r: float | None, lo: float, hi: float) -> bool:
@@ -89,7 +95,7 @@ def summarize_folds(reports: Sequence[dict]) -> tuple[dict, str]:
             rows.append(row)
     goals: dict[str, Any] = {}
     if rows:
-        mus = sorted({k.split("_mu")[1] for r in rows for k in r if "_ratio_mu" in k})
+        mus = frictions(rows)
         for planner in ("analytical", "anfis"):
             ratios = [r.get(f"{planner}_ratio") for r in rows]
             goals[planner] = {
@@ -148,7 +154,7 @@ def _markdown(rows: list[dict], goals: dict) -> str:
             lines.append(f"| {r['object']} | {r['axis']} | {r['tip_turn_data']:.3f} | "
                          f"{'–' if tr is None else f'{tr[0]:.3f}–{tr[1]:.3f}'} | {_f(r['tip_turn_learned'], '{:.3f}')} | "
                          f"{_f(rel)} |")
-    mus = sorted({k.split("_mu")[1] for r in rows for k in r if "_ratio_mu" in k})
+    mus = frictions(rows)
     head = "| held out | axis | analytical ratio | ANFIS ratio | " + "".join(
         f"analytical / ANFIS at μ {mu} | " for mu in mus) + ("dropped (analytical / ANFIS) | off-axis ° (analytical / "
                                                              "ANFIS) | contact spin | link contact grasps |")
