@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 import zipfile
 
 import numpy as np
@@ -289,3 +290,57 @@ def test_the_data_cache_key_carries_the_generator_version(monkeypatch):
     now = datamodule.dataset_cache_path("c", 0)
     monkeypatch.setattr(datamodule, "GENERATOR_VERSION", datamodule.GENERATOR_VERSION + 1)
     assert datamodule.dataset_cache_path("c", 0) != now
+
+
+def test_object_family_candidates_are_seeded_and_in_range():
+    """The extra objects' candidates: the family's shapes in turn, sizes and poses in its ranges,
+    the same for a seed and other for another seed; bad settings are refused."""
+    from anfis_torch.data import ObjectFamily, family_candidates
+
+    fam = ObjectFamily(count=3, attempts=2)
+    cands = family_candidates(fam, seed=0)
+    assert [c.shape for c in cands] == ["ellipsoid", "cylinder", "box"] * 2
+    assert [c.name for c in cands[:2]] == ["extra0_ellipsoid", "extra1_cylinder"]
+    for c in cands:
+        if c.shape == "cylinder":
+            assert fam.radius[0] <= c.size[0] <= fam.radius[1] and fam.half_length[0] <= c.size[1] <= fam.half_length[1]
+            assert c.rpy[0] == 90.0
+        else:
+            assert all(fam.semi_axes[0] <= s <= fam.semi_axes[1] for s in c.size)
+        assert fam.centre_x[0] <= c.centre[0] <= fam.centre_x[1] and abs(c.rpy[2]) <= fam.yaw_deg
+    assert family_candidates(fam, seed=0) == cands
+    assert family_candidates(fam, seed=1) != cands
+    assert family_candidates(ObjectFamily(), seed=0) == []
+    with pytest.raises(ValueError, match="expected shapes from"):
+        ObjectFamily(count=1, shapes=("teapot",))
+    with pytest.raises(ValueError, match="expected count an integer"):
+        ObjectFamily(count=-1)
+    with pytest.raises(ValueError, match="0 < low <= high for radius"):
+        ObjectFamily(count=1, radius=(0.03, 0.02))
+
+
+def test_extra_objects_train_beside_the_named_ones(hand: AllegroHand, small: Dataset):
+    """With a family the named objects' data are the same to the bit (their grasps do not depend on
+    the extras), the extra object follows them with its own sequences and its spec in the metadata;
+    it can never be the held-out object, and the family's names are its own."""
+    from anfis_torch.data import ObjectFamily, family_candidates
+
+    settings = GeneratorSettings(objects=DEFAULT_OBJECTS[:2], sequences_per_axis=1, family=ObjectFamily(count=1))
+    ds = generate_dataset(settings, seed=3, hand=hand)
+    assert ds.object_names[:2] == small.object_names and len(ds.object_names) == 3
+    extra = ds.object_names[2]
+    assert extra.startswith("extra") and extra in {c.name for c in family_candidates(settings.family, 3)}
+    named = ds.object < 2
+    assert np.array_equal(ds.q_next[named], small.q_next) and np.array_equal(ds.seq_p0[:6], small.seq_p0)
+    assert int((ds.seq_object == 2).sum()) == 3 and (ds.object == 2).any()
+    spec = ds.object_spec(extra)
+    assert spec.name == extra and tuple(ds.metadata["extra_objects"][0]["size"]) == spec.size
+    train, test = split_leave_one_object_out(ds, "sphere")
+    assert 2 in set(np.unique(train.object))
+    with pytest.raises(ValueError, match="expected a named object to hold out"):
+        split_leave_one_object_out(ds, extra)
+    with pytest.raises(ValueError, match="none starting with 'extra'"):
+        GeneratorSettings(objects=(DEFAULT_OBJECTS[0], replace(DEFAULT_OBJECTS[1], name="extra_box")))
+    with pytest.raises(RuntimeError, match="expected 1 extra objects with a feasible grasp"):
+        tiny = ObjectFamily(count=1, attempts=1, semi_axes=(0.002, 0.003), shapes=("box",))
+        generate_dataset(GeneratorSettings(objects=DEFAULT_OBJECTS[:1], sequences_per_axis=1, family=tiny), seed=3, hand=hand)

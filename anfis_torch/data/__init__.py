@@ -15,7 +15,7 @@ from .dataset import (
     split_leave_one_object_out,
 )
 from .generator import GeneratorSettings, PhysicsStopSettings, generate_dataset
-from .objects import DEFAULT_OBJECTS, GraspSamplerSettings, Grasps, ObjectSpec, sample_grasps
+from .objects import DEFAULT_OBJECTS, GraspSamplerSettings, Grasps, ObjectFamily, ObjectSpec, family_candidates, sample_grasps
 
 __all__ = [
     "DEFAULT_OBJECTS",
@@ -25,6 +25,7 @@ __all__ = [
     "GraspSamplerSettings",
     "Grasps",
     "InitialGrasps",
+    "ObjectFamily",
     "ObjectSpec",
     "OutlierReport",
     "PhysicsStopSettings",
@@ -35,6 +36,7 @@ __all__ = [
     "DEFAULT_CLEANING",
     "apply_cleaning",
     "clean_outliers",
+    "family_candidates",
     "generate_dataset",
     "load_dataset",
     "sample_grasps",

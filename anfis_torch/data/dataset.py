@@ -35,7 +35,7 @@ from ..io import atomic_write, write_json, write_text
 from ..hand import FINGERS
 from ..planning.analytical import StopReason
 from ..planning.contact import Objects
-from .objects import DEFAULT_OBJECTS, ObjectSpec
+from .objects import DEFAULT_OBJECTS, EXTRA_PREFIX, ObjectSpec
 
 __all__ = [
     "SCHEMA",
@@ -219,7 +219,7 @@ class Dataset:
     def object_spec(self, obj: str | int) -> ObjectSpec:
         """The object as the generator described it (metadata), else the default object of that name."""
         name = self.object_names[self.object_id(obj)]
-        for spec in self.metadata.get("settings", {}).get("objects", []):
+        for spec in [*self.metadata.get("settings", {}).get("objects", []), *self.metadata.get("extra_objects", [])]:
             if spec.get("name") == name:
                 return ObjectSpec(spec["name"], spec["shape"], tuple(spec["size"]), tuple(spec["centre"]), tuple(spec["rpy"]))
         for spec in DEFAULT_OBJECTS:
@@ -486,8 +486,16 @@ def _row(a: np.ndarray) -> str:
 
 
 def split_leave_one_object_out(dataset: Dataset, test_object: str | int) -> tuple[Dataset, Dataset]:
-    """(train, test): the test set holds every sample of ``test_object``, the train set the others."""
+    """(train, test): the test set holds every sample of ``test_object``, the train set the others.
+
+    The procedural extra objects (names starting ``extra``, :class:`~anfis_torch.data.objects.ObjectFamily`)
+    only train: holding one out is refused.
+    """
     oid = dataset.object_id(test_object)
+    if dataset.object_names[oid].startswith(EXTRA_PREFIX):
+        named = [n for n in dataset.object_names if not n.startswith(EXTRA_PREFIX)]
+        raise ValueError(f"expected a named object to hold out ({named}), got the extra training object "
+                         f"{dataset.object_names[oid]!r}")
     mask = dataset.object == oid
     train, test = dataset.subset(~mask), dataset.subset(mask)
     for part, role in ((train, "train"), (test, "test")):

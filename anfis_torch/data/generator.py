@@ -24,7 +24,7 @@ from ..threads import intra_op_threads
 from ..planning.analytical import AnalyticalPlanner, AnalyticalSettings, StopReason
 from ..planning.contact import Objects
 from .dataset import SENSES, Dataset
-from .objects import DEFAULT_OBJECTS, GraspSamplerSettings, ObjectSpec, sample_grasps
+from .objects import DEFAULT_OBJECTS, EXTRA_PREFIX, GraspSamplerSettings, ObjectFamily, ObjectSpec, family_candidates, sample_grasps
 
 __all__ = ["GENERATOR_VERSION", "GeneratorSettings", "PhysicsStopSettings", "generate_dataset"]
 
@@ -74,6 +74,7 @@ class GeneratorSettings:
         planner: planner settings (step, theta_max, pivot, checks, IK).
         grasps: variation of the initial grasps.
         physics_stop: the physics check that ends a run before the simulated object is lost.
+        family: procedural training objects added after ``objects`` (default none).
     """
 
     objects: tuple[ObjectSpec, ...] = DEFAULT_OBJECTS
@@ -81,6 +82,12 @@ class GeneratorSettings:
     planner: AnalyticalSettings = field(default_factory=AnalyticalSettings)
     grasps: GraspSamplerSettings = field(default_factory=GraspSamplerSettings)
     physics_stop: PhysicsStopSettings = field(default_factory=PhysicsStopSettings)
+    family: ObjectFamily = field(default_factory=ObjectFamily)
+
+    def __post_init__(self) -> None:
+        names = [o.name for o in self.objects]
+        if len(set(names)) != len(names) or any(n.startswith(EXTRA_PREFIX) for n in names):
+            raise ValueError(f"expected distinct object names, none starting with {EXTRA_PREFIX!r} (the family's), got {names}")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -130,9 +137,18 @@ def _generate(settings: GeneratorSettings, seed: int, hand: AllegroHand, progres
     t0 = time.perf_counter()
     spa = settings.sequences_per_axis
     p0, q0, centre, rot, seq_object, seq_axis = [], [], [], [], [], []
+    axes = [a for a in range(3) for _ in range(spa)]
+    specs: list[ObjectSpec] = []
+
+    def take(spec: ObjectSpec, g) -> None:
+        p0.append(g.p), q0.append(g.q), centre.append(g.centre), rot.append(g.rot)
+        seq_object.extend([len(specs)] * (3 * spa))
+        seq_axis.extend(axes)
+        specs.append(spec)
+
     for oid, spec in enumerate(settings.objects):
         gen = torch.Generator().manual_seed(int(seed) * 1_000_003 + oid)
-        g = sample_grasps(hand, planner, spec, 3 * spa, gen, settings.grasps, axes=[a for a in range(3) for _ in range(spa)])
+        g = sample_grasps(hand, planner, spec, 3 * spa, gen, settings.grasps, axes=axes)
         if not bool(g.found.all()):
             bad = (~g.found).nonzero()[:, 0].tolist()
             raise RuntimeError(
@@ -140,9 +156,24 @@ def _generate(settings: GeneratorSettings, seed: int, hand: AllegroHand, progres
                 f"got none among {settings.grasps.rounds} x {settings.grasps.candidates} candidates for grasps {bad}; "
                 "raise candidates or rounds"
             )
-        p0.append(g.p), q0.append(g.q), centre.append(g.centre), rot.append(g.rot)
-        seq_object += [oid] * (3 * spa)
-        seq_axis += [a for a in range(3) for _ in range(spa)]
+        take(spec, g)
+    family = settings.family
+    n_named, tried = len(specs), 0
+    quota = {shape: family.count // len(family.shapes) + (i < family.count % len(family.shapes))
+             for i, shape in enumerate(family.shapes)}  # as many of each shape as the count allows
+    for j, spec in enumerate(family_candidates(family, seed)):  # the extra objects: candidates without a grasp are passed over
+        if quota[spec.shape] == 0:
+            continue
+        tried += 1
+        gen = torch.Generator().manual_seed(int(seed) * 1_000_003 + 1_000 + j)
+        g = sample_grasps(hand, planner, spec, 3 * spa, gen, settings.grasps, axes=axes)
+        if bool(g.found.all()):
+            take(spec, g)
+            quota[spec.shape] -= 1
+    if len(specs) - n_named < family.count:
+        raise RuntimeError(f"expected {family.count} extra objects with a feasible grasp for every sequence, found "
+                           f"{len(specs) - n_named} among {tried} candidates (still wanted: {quota}); raise family.attempts "
+                           "or change its ranges")
     t_grasps = time.perf_counter() - t0
     p0_s, q0_s = torch.cat(p0), torch.cat(q0)  # (S, F, 3), (S, F, J)
     n_seq = p0_s.shape[0]
@@ -153,7 +184,6 @@ def _generate(settings: GeneratorSettings, seed: int, hand: AllegroHand, progres
     axis_b = axis_s.repeat_interleave(2)
     sense_b = torch.tensor(SENSES).repeat(n_seq)
     t1 = time.perf_counter()
-    specs = settings.objects
     parts = [specs[o].objects(c[None], r[None]) for o, c, r in zip(seq_object, torch.cat(centre), torch.cat(rot))]
     objects = Objects(*(torch.cat([getattr(x, f) for x in parts]).repeat_interleave(2, 0) for f in ("shape", "size", "centre", "rot")))
     roll = planner.rollout(p_b, q_b, axis_b, sense_b, progress=progress, objects=objects)
@@ -189,7 +219,7 @@ def _generate(settings: GeneratorSettings, seed: int, hand: AllegroHand, progres
         q_k=roll.q[:, :-1][mask].numpy(),
         q_next=roll.q[:, 1:][mask].numpy(),
         n_k=roll.normal[:, :-1][mask].numpy(),
-        object_names=tuple(o.name for o in settings.objects),
+        object_names=tuple(o.name for o in specs),
         seq_object=np.asarray(seq_object),
         seq_axis=np.asarray(seq_axis),
         seq_p0=p0_s.numpy(),
@@ -205,6 +235,7 @@ def _generate(settings: GeneratorSettings, seed: int, hand: AllegroHand, progres
             "generator": "anfis_torch.data.generate",
             "generator_version": GENERATOR_VERSION,
             "settings": settings.to_dict(),
+            "extra_objects": [o.to_dict() for o in specs[n_named:]],
             "seed": int(seed),
             "versions": _versions(),
             "frame": "palm_link of urdf/allegro_hand_right (right hand), metres and radians; angle in degrees",

@@ -26,7 +26,18 @@ from ..planning.analytical import AnalyticalPlanner, StopReason
 from ..planning.contact import SHAPES as CONTACT_SHAPES
 from ..planning.contact import Objects
 
-__all__ = ["DEFAULT_OBJECTS", "GraspSamplerSettings", "Grasps", "ObjectSpec", "sample_grasps", "surface_point"]
+__all__ = [
+    "DEFAULT_EXTRA_OBJECTS",
+    "DEFAULT_OBJECTS",
+    "EXTRA_PREFIX",
+    "GraspSamplerSettings",
+    "Grasps",
+    "ObjectFamily",
+    "ObjectSpec",
+    "family_candidates",
+    "sample_grasps",
+    "surface_point",
+]
 
 SHAPES = ("sphere", "cylinder", "box", "ellipsoid")
 
@@ -76,6 +87,95 @@ DEFAULT_OBJECTS: tuple[ObjectSpec, ...] = (
     ObjectSpec("box", "box", (0.022, 0.035, 0.026), (0.098, 0.020, 0.018), (0.0, 0.0, 10.0)),
     ObjectSpec("egg", "ellipsoid", (0.020, 0.032, 0.022), (0.095, 0.020, 0.018), (0.0, 0.0, 0.0)),
 )
+
+
+#: Extra training objects of the training's data set by default (``data.extra_objects``, the
+#: generator command's ``--extra-objects``; :class:`ObjectFamily` itself defaults to none).
+DEFAULT_EXTRA_OBJECTS = 6
+
+#: Names of the procedural training objects start with this (``extra0_ellipsoid``, ...).
+EXTRA_PREFIX = "extra"
+
+
+@dataclass(frozen=True)
+class ObjectFamily:
+    """Procedural training objects beside the four of the data set ([P]: our choice).
+
+    A fingertip-only planner learns how far the fingertips must move for the object to turn
+    0.5 deg; with rolling contacts that depends on the object's curvature where the tips touch
+    it, and three training objects span too little of it: the held-out object's ratio lies
+    outside theirs and the learned planner extrapolates (docs/folds.md, "Extra training
+    objects").  These objects are drawn once, from a fixed generic family (random semi-axes,
+    radii, half extents and poses of ellipsoids, cylinders and boxes; no sphere), never from the
+    four named objects, and they only ever train: the held-out object is always one of the
+    named ones.
+
+    Attributes:
+        count: how many extra objects (0: the four named objects alone, the paper's setting).
+        shapes: the shapes drawn in turn.
+        semi_axes: range of an ellipsoid's semi-axes and a box's half extents (m).
+        radius: range of a cylinder's radius (m); half_length: of its half length (m).
+        centre_x, centre_z: ranges of the nominal centre in the palm frame (m); y is ``centre_y``.
+        yaw_deg: half-range of the nominal yaw (deg); cylinders lie along the palm's y (roll 90), as
+            the named cylinder does.
+        attempts: candidates drawn per object wanted; a candidate with no feasible start grasp
+            for one of its sequences is passed over.  The generator keeps as many objects of each
+            shape as the count allows (6: two of each).  A box lies with its longest half extent
+            along the palm's y and its shortest along z, as the named box does: the Z grasps put
+            the index and middle 50-65 deg round the object's side, and on a box narrower along y
+            than that they meet its side faces, whose normals cannot balance the thumb's push
+            (drawn in any orientation, 1 box in 8-10 had a feasible grasp for all 15 sequences; lying so, 5 in 10).
+    """
+
+    count: int = 0
+    shapes: tuple[str, ...] = ("ellipsoid", "cylinder", "box")
+    semi_axes: tuple[float, float] = (0.018, 0.034)
+    radius: tuple[float, float] = (0.018, 0.030)
+    half_length: tuple[float, float] = (0.035, 0.050)
+    centre_x: tuple[float, float] = (0.094, 0.101)
+    centre_y: float = 0.020
+    centre_z: tuple[float, float] = (0.017, 0.022)
+    yaw_deg: float = 12.0
+    attempts: int = 8
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "shapes", tuple(str(x) for x in self.shapes))
+        if int(self.count) != self.count or self.count < 0 or int(self.attempts) != self.attempts or self.attempts < 1:
+            raise ValueError(f"expected count an integer >= 0 and attempts an integer >= 1, got {self.count!r} and {self.attempts!r}")
+        bad = [x for x in self.shapes if x not in SHAPES]
+        if not self.shapes or bad:
+            raise ValueError(f"expected shapes from {SHAPES}, got {self.shapes}")
+        for name in ("semi_axes", "radius", "half_length", "centre_x", "centre_z"):
+            lo, hi = getattr(self, name)
+            if not 0 < lo <= hi:
+                raise ValueError(f"expected 0 < low <= high for {name}, got {(lo, hi)}")
+
+
+def family_candidates(family: ObjectFamily, seed: int) -> list[ObjectSpec]:
+    """The ``family.count * family.attempts`` candidate objects of a family, in the order they are tried.
+
+    Deterministic for ``seed``; candidate i has shape ``family.shapes[i % len(shapes)]`` and the name
+    ``extra<i>_<shape>``.
+    """
+    gen = torch.Generator().manual_seed(int(seed) * 1_000_003 + 7_919)
+    out = []
+    for i in range(int(family.count) * int(family.attempts)):
+        shape = family.shapes[i % len(family.shapes)]
+        u = torch.rand(6, generator=gen, dtype=torch.float64).tolist()
+        lerp = lambda r, t: r[0] + (r[1] - r[0]) * t  # noqa: E731
+        if shape == "sphere":
+            size = (lerp(family.semi_axes, u[0]),)
+        elif shape == "cylinder":
+            size = (lerp(family.radius, u[0]), lerp(family.half_length, u[1]))
+        elif shape == "box":  # longest along the palm's y, shortest along z, as the named box lies
+            small, mid, big = sorted(lerp(family.semi_axes, t) for t in u[:3])
+            size = (mid, big, small)
+        else:
+            size = tuple(lerp(family.semi_axes, t) for t in u[:3])
+        centre = (lerp(family.centre_x, u[3]), float(family.centre_y), lerp(family.centre_z, u[4]))
+        rpy = (90.0 if shape == "cylinder" else 0.0, 0.0, family.yaw_deg * (2.0 * u[5] - 1.0))
+        out.append(ObjectSpec(f"{EXTRA_PREFIX}{i}_{shape}", shape, size, centre, rpy))
+    return out
 
 
 def surface_point(spec: ObjectSpec, direction: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
