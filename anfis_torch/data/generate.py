@@ -1,9 +1,10 @@
 """Generate the rotation data set, clean it and write it.
 
-    python -m anfis_torch.data.generate --out data/allegro_rotations.npz [--seed 0] [--csv]
+    python -m anfis_torch.data.generate --out data/allegro_rotations.npz [--seed 0] [--extra-objects 6] [--csv]
 
 Runs :func:`anfis_torch.data.generate_dataset` (4 objects x 15 sequences x 2
-runs, each ended before MuJoCo would lose the object: the physics stop), optionally replaces box-whisker outliers by interpolation within their run
+runs, and as many for each extra training object, ``--extra-objects``, as the training's
+``data.extra_objects``; each run ended before MuJoCo would lose the object: the physics stop), optionally replaces box-whisker outliers by interpolation within their run
 (``--clean run`` or ``dataset``; the default ``none`` keeps the raw samples, as the
 training does), writes the .npz, the .json metadata
 beside it and optionally the .csv, and prints counts, stop reasons, timings and
@@ -22,6 +23,7 @@ import torch
 from ..planning.analytical import AnalyticalSettings
 from .clean import CLEANING, DEFAULT_CLEANING, clean_outliers
 from .generator import GeneratorSettings, generate_dataset
+from .objects import DEFAULT_EXTRA_OBJECTS, ObjectFamily
 
 __all__ = ["main"]
 
@@ -32,12 +34,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--pivot", choices=("centroid", "thumb"), default="centroid")
     ap.add_argument("--clean", choices=CLEANING, default=DEFAULT_CLEANING, help="outlier replacement: none, or the quartile scope")
+    ap.add_argument("--extra-objects", type=int, default=DEFAULT_EXTRA_OBJECTS,
+                    help="procedural training objects beside the four (ObjectFamily; 0: the four alone, the paper)")
     ap.add_argument("--csv", action="store_true", help="also write the .csv export")
     ap.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's choice)")
     args = ap.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
-    settings = GeneratorSettings(planner=AnalyticalSettings(pivot=args.pivot))
+    settings = GeneratorSettings(planner=AnalyticalSettings(pivot=args.pivot), family=ObjectFamily(count=args.extra_objects))
     ds = generate_dataset(settings, seed=args.seed, progress=True)
     raw_counts = ds.metadata["counts"]
     if args.clean != "none":

@@ -38,6 +38,7 @@ from ..data.clean import CLEANING, DEFAULT_CLEANING, apply_cleaning
 from ..data.dataset import Dataset, DatasetFormatError, load_dataset, split_leave_one_object_out
 from ..data.generator import GENERATOR_VERSION, GeneratorSettings, PhysicsStopSettings, generate_dataset
 from ..data.ik_workspace import jittered_ik_samples
+from ..data.objects import DEFAULT_EXTRA_OBJECTS, ObjectFamily
 from ..hand import AllegroHand, IKSettings
 from ..geometry import AXES
 from ..planning import pp_origin
@@ -60,15 +61,19 @@ _PP_FINGER = np.arange(9) // 3
 _IK_FINGER = np.arange(12) // 4
 
 
-def _generator_settings(sequences_per_axis: int, physics_stop: bool, physics_stop_gravity: Sequence[str]) -> GeneratorSettings:
+def _generator_settings(sequences_per_axis: int, physics_stop: bool, physics_stop_gravity: Sequence[str],
+                        extra_objects: int) -> GeneratorSettings:
     stop = PhysicsStopSettings(enabled=bool(physics_stop), gravity=tuple(physics_stop_gravity))
-    return GeneratorSettings(sequences_per_axis=sequences_per_axis, physics_stop=stop)
+    return GeneratorSettings(sequences_per_axis=sequences_per_axis, physics_stop=stop,
+                             family=ObjectFamily(count=extra_objects))
 
 
 def dataset_cache_path(cache_dir: Path, seed: int, sequences_per_axis: int = 5, clean: str = DEFAULT_CLEANING,
-                       physics_stop: bool = True, physics_stop_gravity: Sequence[str] = ("palm_up",)) -> Path:
+                       physics_stop: bool = True, physics_stop_gravity: Sequence[str] = ("palm_up",),
+                       extra_objects: int = DEFAULT_EXTRA_OBJECTS) -> Path:
     """Where :func:`cached_dataset` keeps the data set of these settings (a digest of them names the file)."""
-    return _cache_path(cache_dir, _generator_settings(sequences_per_axis, physics_stop, physics_stop_gravity), seed, clean)
+    settings = _generator_settings(sequences_per_axis, physics_stop, physics_stop_gravity, extra_objects)
+    return _cache_path(cache_dir, settings, seed, clean)
 
 
 def _cache_path(cache_dir: Path, settings: GeneratorSettings, seed: int, clean: str) -> Path:
@@ -82,17 +87,19 @@ def _cache_path(cache_dir: Path, settings: GeneratorSettings, seed: int, clean: 
 
 def cached_dataset(cache_dir: Path, seed: int, sequences_per_axis: int = 5,
                    clean: str = DEFAULT_CLEANING, progress: bool = False, physics_stop: bool = True,
-                   physics_stop_gravity: Sequence[str] = ("palm_up",)) -> Tuple[Dataset, Path]:
+                   physics_stop_gravity: Sequence[str] = ("palm_up",),
+                   extra_objects: int = DEFAULT_EXTRA_OBJECTS) -> Tuple[Dataset, Path]:
     """The generated data set for these settings, from the cache or made (and cached) now.
 
     ``clean``: one of :data:`~anfis_torch.data.clean.CLEANING` (default ``"none"``);
     ``physics_stop``: the generator's physics stop (``GeneratorSettings.physics_stop``) on or off,
-    ``physics_stop_gravity``: the palm orientations it checks.
+    ``physics_stop_gravity``: the palm orientations it checks; ``extra_objects``: procedural training
+    objects beside the four named ones (``GeneratorSettings.family``).
     A cached file that does not load (truncated, changed after it was written: its
     checksum, values that fail :meth:`Dataset.validate`) is made again, with a
     warning naming the reason.
     """
-    settings = _generator_settings(sequences_per_axis, physics_stop, physics_stop_gravity)
+    settings = _generator_settings(sequences_per_axis, physics_stop, physics_stop_gravity, extra_objects)
     path = _cache_path(Path(cache_dir), settings, seed, clean)
     if path.exists():
         try:
@@ -211,6 +218,9 @@ class RotationDataModule(L.LightningDataModule):
         physics_stop: the generated runs end before MuJoCo at sliding 0.7 loses the object
             (:mod:`anfis_torch.sim.stop`); off: at the analytical planner's checks alone (the paper).
         physics_stop_gravity: the palm orientations the physics stop checks (all must hold).
+        extra_objects: procedural training objects generated beside the four named ones
+            (:class:`~anfis_torch.data.objects.ObjectFamily`); they always train (with the validation
+            split's share), never test: ``test_object`` is one of the named objects.
         val_source: ``"sequences"`` (of the training objects) or ``"none"``.
         val_fraction: share of training sequences held out when ``val_source="sequences"``.
         clean: box-whisker outlier replacement on the generated data (the paper's cleaning) with
@@ -234,7 +244,7 @@ class RotationDataModule(L.LightningDataModule):
                  val_source: str = "sequences", val_fraction: float = 0.2, clean: str = DEFAULT_CLEANING, pp_residual: bool = True, pp_frame: str = "centroid",
                  ik_jitter_copies: int = 2, ik_jitter_mm: float = 5.0, chunk: int = 2048,
                  dtype: str = "float64", pp_reversed: bool = True, physics_stop: bool = True,
-                 physics_stop_gravity: Sequence[str] = ("palm_up",)) -> None:
+                 physics_stop_gravity: Sequence[str] = ("palm_up",), extra_objects: int = DEFAULT_EXTRA_OBJECTS) -> None:
         super().__init__()
         if val_source not in ("sequences", "none"):
             raise ValueError(f"expected val_source 'sequences' (of the training objects) or 'none', got {val_source!r}; "
@@ -253,6 +263,9 @@ class RotationDataModule(L.LightningDataModule):
         self.sequences_per_axis = sequences_per_axis
         self.physics_stop = bool(physics_stop)
         self.physics_stop_gravity = tuple(str(g) for g in physics_stop_gravity)
+        if int(extra_objects) != extra_objects or extra_objects < 0:
+            raise ValueError(f"expected extra_objects an integer >= 0, got {extra_objects!r}")
+        self.extra_objects = int(extra_objects)
         self.val_source = val_source
         self.val_fraction = val_fraction
         self.clean = clean
@@ -273,7 +286,8 @@ class RotationDataModule(L.LightningDataModule):
         else:
             self.dataset, self.dataset_path = cached_dataset(Path(self.cache_dir), self.seed, self.sequences_per_axis,
                                                              self.clean, physics_stop=self.physics_stop,
-                                                             physics_stop_gravity=self.physics_stop_gravity)
+                                                             physics_stop_gravity=self.physics_stop_gravity,
+                                                             extra_objects=self.extra_objects)
         train_all, self.test = split_leave_one_object_out(self.dataset, self.test_object)
         self.train, self.val = self._split_val(train_all)
         arrays = {split: bank_arrays(ds, self.pp_residual, self.pp_frame, self.pp_reversed)

@@ -6,6 +6,7 @@ from pathlib import Path
 
 from .evaluation import IK_NAMES, PP_NAMES
 from ..io import write_text
+from ..data.objects import EXTRA_PREFIX
 
 __all__ = ["PAPER_TABLE3", "physics_md", "write_report_md"]
 
@@ -90,7 +91,9 @@ def write_report_md(report: dict, path: Path) -> None:
                   "(`report.json` `stop_calibration`).", ""]
     rates = report.get("tip_turn")
     if rates:
-        names = list(next(iter(rates.values()))["data"])
+        every = list(next(iter(rates.values()))["data"])
+        names = [n for n in every if not n.startswith(EXTRA_PREFIX)]
+        extras = [n for n in every if n.startswith(EXTRA_PREFIX)]
         test = report["split"]["test_object"]
         lines += ["### How far the fingertips turn for a 0.5° turn of the object", "",
                   "The fingertip triangle's turn about the commanded axis per 0.5° step of the object, "
@@ -100,11 +103,13 @@ def write_report_md(report: dict, path: Path) -> None:
                   "that sees only fingertips must infer it from where the fingertips are, so on an unseen "
                   "object it is off by about the spread of the training objects' ratios.", "",
                   "| axis | " + " | ".join(f"{n}{' (held out)' if n == test else ''} °" for n in names)
-                  + " | learned on the held-out object ° |",
-                  "|---|" + "---|" * (len(names) + 1)]
+                  + (f" | {len(extras)} extra objects ° |" if extras else " |") + " learned on the held-out object ° |",
+                  "|---|" + "---|" * (len(names) + 1 + bool(extras))]
         for axis, r in rates.items():
+            ext = [r["data"][n] for n in extras if r["data"][n] is not None]
+            span = (f" {min(ext):.3f}–{max(ext):.3f} |" if ext else " - |") if extras else ""
             lines.append(f"| {axis} | " + " | ".join(_cell(r["data"][n], "{:.3f}") for n in names)
-                         + f" | {_cell(r['learned_test'], '{:.3f}')} |")
+                         + f" |{span} {_cell(r['learned_test'], '{:.3f}')} |")
         lines.append("")
     if "physics" in report:
         lines += physics_md(report["physics"])

@@ -2,6 +2,7 @@
 # A shrunk run for tests and a quick look: few grasps, few epochs.
 data:
   sequences_per_axis: 1
+  extra_objects: 1        # the extra training objects' path, at its smallest
 trainer:
   max_epochs: 3
   enable_progress_bar: false

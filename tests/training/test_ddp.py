@@ -34,10 +34,13 @@ from anfis_torch.distributed import run_local
 from .conftest import compose_train, fit_module
 
 ROOT = Path(__file__).resolve().parents[2]
-# (data.pp_reversed=false: one PP bank then has a single chunk, which rank 1 goes without)
+# (data.pp_reversed=false: one PP bank then has a single chunk, which rank 1 goes without; the four
+# objects alone, data.extra_objects=0: the shares below are sized on their data, and with the smoke
+# run's extra object the IK bank's consequents of 2 ranks and of 1 part by 1.02e-10 of their scale,
+# the Gram sums' order of rounding, against the 1e-10 checked)
 CHUNK = 140
 OVERRIDES = ["experiment=smoke", f"data.chunk={CHUNK}", "logger=none", "trainer.max_epochs=4", "model.ridge=1e-5",
-             "data.pp_reversed=false"]
+             "data.pp_reversed=false", "data.extra_objects=0"]
 
 
 def _check_shares(cache):

@@ -18,20 +18,13 @@ REPO = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(scope="module")
-def default_run(tmp_path_factory, default_dataset):
+def default_run(tmp_path_factory):
     """(run dir, report, combined stdout+stderr) of ``python train.py`` (defaults, own data cache).
 
-    The cache holds the session's default data set (``default_dataset``, the same generator, seed
-    and settings, under the file name ``train.py`` looks for), so the run does not generate it a
-    second time; the smoke run (``smoke_run``) and the data tests cover generating through the
-    data module.
+    The run generates its data set (the four objects and the extra training objects, with the
+    physics stop), as a user's first run does.
     """
-    from anfis_torch.training.datamodule import dataset_cache_path
-
     root = tmp_path_factory.mktemp("default")
-    cache = dataset_cache_path(root / "cache", seed=0)
-    cache.parent.mkdir(parents=True)
-    default_dataset.save(cache)
     env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""),
                ANFIS_DATA_CACHE=str(root / "cache"))
     p = subprocess.run([sys.executable, "train.py", f"hydra.run.dir={root / 'out'}"], cwd=REPO, env=env,
