@@ -38,7 +38,7 @@ from ..data.clean import CLEANING, DEFAULT_CLEANING, apply_cleaning
 from ..data.dataset import Dataset, DatasetFormatError, load_dataset, split_leave_one_object_out
 from ..data.generator import GENERATOR_VERSION, GeneratorSettings, PhysicsStopSettings, generate_dataset
 from ..data.ik_workspace import jittered_ik_samples
-from ..data.objects import DEFAULT_EXTRA_OBJECTS, ObjectFamily
+from ..data.objects import DEFAULT_EXTRA_OBJECTS, EXTRA_PREFIX, ObjectFamily
 from ..hand import AllegroHand, IKSettings
 from ..geometry import AXES
 from ..planning import pp_origin
@@ -59,6 +59,10 @@ PP_BANKS = [bank_name(a, s) for a in range(3) for s in (-1, 1)]
 BANK_NAMES = ["ik", "normal"] + PP_BANKS
 _PP_FINGER = np.arange(9) // 3
 _IK_FINGER = np.arange(12) // 4
+
+
+#: ``data.extra_shapes``: every extra object trains, or only those unlike the held-out object's shape.
+EXTRA_SHAPES = ("all", "unlike_test")
 
 
 def _generator_settings(sequences_per_axis: int, physics_stop: bool, physics_stop_gravity: Sequence[str],
@@ -221,6 +225,9 @@ class RotationDataModule(L.LightningDataModule):
         extra_objects: procedural training objects generated beside the four named ones
             (:class:`~anfis_torch.data.objects.ObjectFamily`); they always train (with the validation
             split's share), never test: ``test_object`` is one of the named objects.
+        extra_shapes: which extra objects train: ``"all"``, or ``"unlike_test"``: only those of another
+            shape than the held-out object (an egg is an ellipsoid: its fold trains on no extra
+            ellipsoid; the sphere has no extra of its shape), a stricter test of an unseen object.
         val_source: ``"sequences"`` (of the training objects) or ``"none"``.
         val_fraction: share of training sequences held out when ``val_source="sequences"``.
         clean: box-whisker outlier replacement on the generated data (the paper's cleaning) with
@@ -244,7 +251,8 @@ class RotationDataModule(L.LightningDataModule):
                  val_source: str = "sequences", val_fraction: float = 0.2, clean: str = DEFAULT_CLEANING, pp_residual: bool = True, pp_frame: str = "centroid",
                  ik_jitter_copies: int = 2, ik_jitter_mm: float = 5.0, chunk: int = 2048,
                  dtype: str = "float64", pp_reversed: bool = True, physics_stop: bool = True,
-                 physics_stop_gravity: Sequence[str] = ("palm_up",), extra_objects: int = DEFAULT_EXTRA_OBJECTS) -> None:
+                 physics_stop_gravity: Sequence[str] = ("palm_up",), extra_objects: int = DEFAULT_EXTRA_OBJECTS,
+                 extra_shapes: str = "all") -> None:
         super().__init__()
         if val_source not in ("sequences", "none"):
             raise ValueError(f"expected val_source 'sequences' (of the training objects) or 'none', got {val_source!r}; "
@@ -266,6 +274,9 @@ class RotationDataModule(L.LightningDataModule):
         if int(extra_objects) != extra_objects or extra_objects < 0:
             raise ValueError(f"expected extra_objects an integer >= 0, got {extra_objects!r}")
         self.extra_objects = int(extra_objects)
+        if extra_shapes not in EXTRA_SHAPES:
+            raise ValueError(f"expected extra_shapes one of {EXTRA_SHAPES}, got {extra_shapes!r}")
+        self.extra_shapes = extra_shapes
         self.val_source = val_source
         self.val_fraction = val_fraction
         self.clean = clean
@@ -289,6 +300,11 @@ class RotationDataModule(L.LightningDataModule):
                                                              physics_stop_gravity=self.physics_stop_gravity,
                                                              extra_objects=self.extra_objects)
         train_all, self.test = split_leave_one_object_out(self.dataset, self.test_object)
+        if self.extra_shapes == "unlike_test":
+            shape = self.dataset.object_spec(self.test_object).shape
+            same = [i for i, n in enumerate(self.dataset.object_names)
+                    if n.startswith(EXTRA_PREFIX) and self.dataset.object_spec(i).shape == shape]
+            train_all = train_all.subset(~np.isin(train_all.object, same))
         self.train, self.val = self._split_val(train_all)
         arrays = {split: bank_arrays(ds, self.pp_residual, self.pp_frame, self.pp_reversed)
                   for split, ds in (("train", self.train), ("val", self.val), ("test", self.test))

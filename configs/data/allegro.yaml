@@ -7,6 +7,7 @@ sequences_per_axis: 5     # paper: 15 sequences per object, 5 per axis
 physics_stop: true        # runs end before MuJoCo at sliding 0.7 loses the object (docs/analytical_planner.md); false: the checks alone (paper)
 physics_stop_gravity: [palm_up]   # the palm orientations that check runs in (every one must hold), e.g. [palm_up, palm_down]
 extra_objects: 6         # procedural training objects beside the four (ellipsoids, cylinders, boxes; never held out); 0: the four alone (paper)
+extra_shapes: all         # which extra objects train: all | unlike_test (only shapes other than the held-out object's: a stricter test)
 val_source: sequences     # validation data, never the held-out object: sequences (of the training objects) | none
 val_fraction: 0.2         # share of training sequences held out when val_source=sequences
 clean: none               # box-whisker outlier replacement: none | run | dataset (see README)
