@@ -2,8 +2,9 @@
 
 For each object: 5 varied initial tripod grasps per axis (X, Y, Z), each rotated
 forward (sense +1) and backward (sense -1) from the initial grasp until theta_max
-of the axis or a failed check. All 4 x 15 x 2 = 120 runs go through the planner
-as one batch; then each run is executed in MuJoCo and ends before the simulated object
+of the axis or a failed check; the same for each procedural extra object
+(``GeneratorSettings.family``, none by default). All 4 x 15 x 2 = 120 runs (and 30 per
+extra object) go through the planner as one batch; then each run is executed in MuJoCo and ends before the simulated object
 is lost (:mod:`anfis_torch.sim.stop`, ``GeneratorSettings.physics_stop``).
 
 Shapes: N samples, B runs, T steps, F fingers, J joints.

@@ -159,10 +159,13 @@ def family_candidates(family: ObjectFamily, seed: int) -> list[ObjectSpec]:
     """
     gen = torch.Generator().manual_seed(int(seed) * 1_000_003 + 7_919)
     out = []
+
+    def lerp(r: tuple[float, float], t: float) -> float:
+        return r[0] + (r[1] - r[0]) * t
+
     for i in range(int(family.count) * int(family.attempts)):
         shape = family.shapes[i % len(family.shapes)]
         u = torch.rand(6, generator=gen, dtype=torch.float64).tolist()
-        lerp = lambda r, t: r[0] + (r[1] - r[0]) * t  # noqa: E731
         if shape == "sphere":
             size = (lerp(family.semi_axes, u[0]),)
         elif shape == "cylinder":
