@@ -76,7 +76,8 @@ def summarize_folds(reports: Sequence[dict]) -> tuple[dict, str]:
             }
             turn = rep.get("tip_turn", {}).get(axis)
             if turn is not None:  # fingertip turn per 0.5 deg object step: this object's, the others', learned
-                others = [v for k, v in turn["data"].items() if k != obj and v is not None]
+                trained = rep["split"].get("train_objects")  # (older reports: every other object)
+                others = [v for k, v in turn["data"].items() if k != obj and v is not None and (trained is None or k in trained)]
                 row.update(tip_turn_data=turn["data"].get(obj), tip_turn_learned=turn["learned_test"],
                            tip_turn_training=[min(others), max(others)] if others else None)
             for planner in ("analytical", "anfis"):

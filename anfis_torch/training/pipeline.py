@@ -337,7 +337,9 @@ def _run(cfg: DictConfig) -> dict:
                       # samples of the training objects (validation sequences included, when held out)
                       "n_train": int(len(dm.train) + (len(dm.val) if dm.val_source == "sequences" else 0)),
                       "n_test": int(len(dm.test)),
-                      "n_fit": int(len(dm.train)), "validation": dm.val_source},
+                      "n_fit": int(len(dm.train)), "validation": dm.val_source,
+                      "train_objects": [str(dm.dataset.object_names[i]) for i in np.unique(np.concatenate(
+                          [dm.train.object, dm.val.object if dm.val is not None else dm.train.object[:0]]))]},
             "objective": validation_objective(module, dm),
             **one_step,
             "stop_calibration": stops,

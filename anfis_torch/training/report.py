@@ -93,7 +93,8 @@ def write_report_md(report: dict, path: Path) -> None:
     if rates:
         every = list(next(iter(rates.values()))["data"])
         names = [n for n in every if not n.startswith(EXTRA_PREFIX)]
-        extras = [n for n in every if n.startswith(EXTRA_PREFIX)]
+        trained = report["split"].get("train_objects")  # data.extra_shapes=unlike_test leaves some out
+        extras = [n for n in every if n.startswith(EXTRA_PREFIX) and (trained is None or n in trained)]
         test = report["split"]["test_object"]
         lines += ["### How far the fingertips turn for a 0.5° turn of the object", "",
                   "The fingertip triangle's turn about the commanded axis per 0.5° step of the object, "

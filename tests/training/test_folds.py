@@ -101,3 +101,10 @@ def test_the_fingertip_turn_table_sets_each_held_out_object_beside_the_others():
     assert "fingertips turn per 0.5°" in md
     # reports without the table (older runs) still summarise
     assert "fingertips turn" not in summarize_folds([_report("egg", [True], 1.0)])[1]
+    # an extra object that did not train in the fold (data.extra_shapes=unlike_test) is not in its range
+    rep = _report("egg", [True], 1.0)
+    rep["split"]["train_objects"] = ["sphere", "cylinder", "box", "extra1_cylinder"]
+    data = {"sphere": 0.26, "cylinder": 0.39, "box": 0.41, "egg": 0.31, "extra0_ellipsoid": 0.2, "extra1_cylinder": 0.45}
+    rep["tip_turn"] = {a: {"data": data, "learned_test": 0.3} for a in "XYZ"}
+    egg = summarize_folds([rep])[0]["rows"][0]
+    assert egg["tip_turn_training"] == [0.26, 0.45]

@@ -22,7 +22,10 @@ def test_run_directory_contract(smoke_run):
     assert isinstance(sp["test_object"], str) and sp["n_train"] > 0 and sp["n_test"] > 0
     from anfis_torch.data.dataset import load_dataset
 
-    assert sp["n_train"] + sp["n_test"] == len(load_dataset(on_disk["dataset"]["path"]))
+    data = load_dataset(on_disk["dataset"]["path"])
+    assert sp["n_train"] + sp["n_test"] == len(data)
+    # every object but the held-out one trains (the smoke run's extra object too)
+    assert sp["train_objects"] == [n for n in data.object_names if n != sp["test_object"]] and len(sp["train_objects"]) == 4
     assert set(on_disk["pp"]["mse_mm2"]) == {f"f{f}_{c}" for f in (1, 2, 3) for c in "xyz"}
     assert set(on_disk["ik"]["mse_rad2"]) == {f"f{f}_q{j}" for f in (1, 2, 3) for j in (1, 2, 3, 4)}
     for block, key in (("pp", "mean_mse_mm2"), ("ik", "mean_mse_rad2")):
