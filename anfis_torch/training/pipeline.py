@@ -332,14 +332,14 @@ def _run(cfg: DictConfig) -> dict:
             if isinstance(c, EpochCheckpoint):
                 c.save(trainer)
 
+        trained = np.unique(np.concatenate([ds.object for ds in (dm.train, dm.val) if ds is not None]))  # object ids
         report = {
             "split": {"test_object": str(dm.test.object_names[int(dm.test.object[0])]) if len(dm.test) else str(dm.test_object),
                       # samples of the training objects (validation sequences included, when held out)
                       "n_train": int(len(dm.train) + (len(dm.val) if dm.val_source == "sequences" else 0)),
                       "n_test": int(len(dm.test)),
                       "n_fit": int(len(dm.train)), "validation": dm.val_source,
-                      "train_objects": [str(dm.dataset.object_names[i]) for i in np.unique(np.concatenate(
-                          [dm.train.object, dm.val.object if dm.val is not None else dm.train.object[:0]]))]},
+                      "train_objects": [str(dm.dataset.object_names[i]) for i in trained]},
             "objective": validation_objective(module, dm),
             **one_step,
             "stop_calibration": stops,
