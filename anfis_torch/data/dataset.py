@@ -35,7 +35,7 @@ from ..io import atomic_write, write_json, write_text
 from ..hand import FINGERS
 from ..planning.analytical import StopReason
 from ..planning.contact import Objects
-from .objects import DEFAULT_OBJECTS, EXTRA_PREFIX, ObjectSpec
+from .objects import DEFAULT_OBJECTS, ObjectSpec, is_extra_object
 
 __all__ = [
     "SCHEMA",
@@ -492,8 +492,8 @@ def split_leave_one_object_out(dataset: Dataset, test_object: str | int) -> tupl
     only train: holding one out is refused.
     """
     oid = dataset.object_id(test_object)
-    if dataset.object_names[oid].startswith(EXTRA_PREFIX):
-        named = [n for n in dataset.object_names if not n.startswith(EXTRA_PREFIX)]
+    if is_extra_object(dataset.object_names[oid]):
+        named = [n for n in dataset.object_names if not is_extra_object(n)]
         raise ValueError(f"expected a named object to hold out ({named}), got the extra training object "
                          f"{dataset.object_names[oid]!r}")
     mask = dataset.object == oid

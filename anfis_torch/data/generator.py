@@ -25,7 +25,8 @@ from ..threads import intra_op_threads
 from ..planning.analytical import AnalyticalPlanner, AnalyticalSettings, StopReason
 from ..planning.contact import Objects
 from .dataset import SENSES, Dataset
-from .objects import DEFAULT_OBJECTS, EXTRA_PREFIX, GraspSamplerSettings, ObjectFamily, ObjectSpec, family_candidates, sample_grasps
+from .objects import (DEFAULT_OBJECTS, EXTRA_PREFIX, GraspSamplerSettings, ObjectFamily, ObjectSpec, family_candidates,
+                      is_extra_object, sample_grasps)
 
 __all__ = ["GENERATOR_VERSION", "GeneratorSettings", "PhysicsStopSettings", "generate_dataset"]
 
@@ -87,7 +88,7 @@ class GeneratorSettings:
 
     def __post_init__(self) -> None:
         names = [o.name for o in self.objects]
-        if len(set(names)) != len(names) or any(n.startswith(EXTRA_PREFIX) for n in names):
+        if len(set(names)) != len(names) or any(map(is_extra_object, names)):
             raise ValueError(f"expected distinct object names, none starting with {EXTRA_PREFIX!r} (the family's), got {names}")
 
     def to_dict(self) -> dict:

@@ -35,6 +35,7 @@ __all__ = [
     "ObjectFamily",
     "ObjectSpec",
     "family_candidates",
+    "is_extra_object",
     "sample_grasps",
     "surface_point",
 ]
@@ -95,6 +96,11 @@ DEFAULT_EXTRA_OBJECTS = 6
 
 #: Names of the procedural training objects start with this (``extra0_ellipsoid``, ...).
 EXTRA_PREFIX = "extra"
+
+
+def is_extra_object(name: str) -> bool:
+    """Whether an object name is one of the procedural training objects' (:class:`ObjectFamily`)."""
+    return name.startswith(EXTRA_PREFIX)
 
 
 @dataclass(frozen=True)

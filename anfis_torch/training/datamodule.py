@@ -38,7 +38,7 @@ from ..data.clean import CLEANING, DEFAULT_CLEANING, apply_cleaning
 from ..data.dataset import Dataset, DatasetFormatError, load_dataset, split_leave_one_object_out
 from ..data.generator import GENERATOR_VERSION, GeneratorSettings, PhysicsStopSettings, generate_dataset
 from ..data.ik_workspace import jittered_ik_samples
-from ..data.objects import DEFAULT_EXTRA_OBJECTS, EXTRA_PREFIX, ObjectFamily
+from ..data.objects import DEFAULT_EXTRA_OBJECTS, ObjectFamily, is_extra_object
 from ..hand import AllegroHand, IKSettings
 from ..geometry import AXES
 from ..planning import pp_origin
@@ -303,7 +303,7 @@ class RotationDataModule(L.LightningDataModule):
         if self.extra_shapes == "unlike_test":
             shape = self.dataset.object_spec(self.test_object).shape
             same = [i for i, n in enumerate(self.dataset.object_names)
-                    if n.startswith(EXTRA_PREFIX) and self.dataset.object_spec(i).shape == shape]
+                    if is_extra_object(n) and self.dataset.object_spec(i).shape == shape]
             train_all = train_all.subset(~np.isin(train_all.object, same))
         self.train, self.val = self._split_val(train_all)
         arrays = {split: bank_arrays(ds, self.pp_residual, self.pp_frame, self.pp_reversed)

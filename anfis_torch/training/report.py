@@ -6,7 +6,7 @@ from pathlib import Path
 
 from .evaluation import IK_NAMES, PP_NAMES
 from ..io import write_text
-from ..data.objects import EXTRA_PREFIX
+from ..data.objects import is_extra_object
 
 __all__ = ["PAPER_TABLE3", "physics_md", "write_report_md"]
 
@@ -92,9 +92,9 @@ def write_report_md(report: dict, path: Path) -> None:
     rates = report.get("tip_turn")
     if rates:
         every = list(next(iter(rates.values()))["data"])
-        names = [n for n in every if not n.startswith(EXTRA_PREFIX)]
+        names = [n for n in every if not is_extra_object(n)]
         trained = report["split"].get("train_objects")  # data.extra_shapes=unlike_test leaves some out
-        extras = [n for n in every if n.startswith(EXTRA_PREFIX) and (trained is None or n in trained)]
+        extras = [n for n in every if is_extra_object(n) and (trained is None or n in trained)]
         test = report["split"]["test_object"]
         lines += ["### How far the fingertips turn for a 0.5° turn of the object", "",
                   "The fingertip triangle's turn about the commanded axis per 0.5° step of the object, "
