@@ -1,7 +1,7 @@
 """What bounds a trained fold's stops and drops: its learned planner with other stop thresholds
 and other contact normals (analysis: docs/folds.md, "What bounds the stops and the drops").
 
-    python benchmarks/fold_analysis.py RUN_DIR [--squeeze] [--grid small]
+    python benchmarks/fold_analysis.py RUN_DIR [--squeeze] [--grid small|none] [--turn OBJECT ...]
 
 RUN_DIR is one fold of ``python train.py -m experiment=folds`` (its ``banks.pt``, ``report.json``
 and ``.hydra/config.yaml``), loaded back as it was evaluated (:func:`anfis_torch.training.load_run`).
@@ -16,6 +16,16 @@ Printed, in one run:
 * **normals**: the mean angle between the learned contact normals and the object's on the
   held-out data, per axis and finger, beside the fingertip-only guess (away from the
   fingertips' centroid);
+* ``--turn [OBJECT ...]``: how far the learned planner turns the fingertips per step, grasp by
+  grasp, about each axis: the PP bank's one-step turn on the data set's own states of the grasp's
+  run against the analytical planner's (the bank's bias where it has the right state), and the
+  closed loop's turn against the analytical run's after the steps both take (what the rotation
+  error of the report adds up), for the held-out object and the training objects named (their
+  evaluation grasps: seen in training or validation); then whether any fingertip-only model
+  could know the turn: least-squares fits of the per-step turn on the fingertips (their three
+  distances; the nine coordinates about their centroid; those and their products), fitted on
+  the fold's training objects, each grasp's mean predicted turn over its run's true one, on
+  the training grasps and the held-out ones;
 * ``--squeeze``: MuJoCo physics of the learned plans (the run's physics settings and frictions)
   with the squeeze along the learned normals, away from the centroid, and halfway between
   (about 20 s per direction): grasps dropped, ratios, off-axis.
@@ -38,6 +48,7 @@ from pathlib import Path
 import torch
 from omegaconf import OmegaConf
 
+from anfis_torch.geometry import rotation_about_axis, tip_distances
 from anfis_torch.hand import AllegroHand
 from anfis_torch.planning import AnalyticalPlanner, AnalyticalSettings, Feasibility, frame_origin
 from anfis_torch.training import load_run
@@ -160,18 +171,97 @@ def squeeze(run) -> None:
         print(f"  {name:<24} " + " | ".join(cells) + f"  ({time.perf_counter() - t0:.0f} s)", flush=True)
 
 
+def _turn_features(p: torch.Tensor, kind: str) -> torch.Tensor:
+    """(N, F, 3) fingertips -> (N, C) regressors of the per-step turn (:func:`turns`; cm, so the
+    products stay of order one)."""
+    r = (p - p.mean(1, keepdim=True)).reshape(len(p), 9) * 100.0
+    one = torch.ones_like(r[:, :1])
+    if kind == "distances":
+        return torch.cat([tip_distances(p) * 100.0, one], 1)
+    if kind == "coordinates":
+        return torch.cat([r, one], 1)
+    i, j = torch.triu_indices(9, 9)
+    return torch.cat([r, r[:, i] * r[:, j], one], 1)
+
+
+TURN_FEATURES = {"distances": "the 3 fingertip distances", "coordinates": "the 9 coordinates about the centroid",
+                 "quadratic": "those 9 and their 45 products"}
+
+
+def turns(run, objects) -> None:
+    hand = _hand()
+    analytical = AnalyticalPlanner(hand)
+    ds = run.data.dataset
+    planner = run.planner
+    held = run.data.test_object
+    print("fingertip turn per step, grasp by grasp (learned / analytical): one step of the PP bank on the data's own "
+          "states | the closed loop after the steps both take:")
+    for obj in [held, *objects]:
+        run.data.test_object = obj
+        try:
+            _, runs, seqs = held_out_runs(planner, hand, analytical, run.data, run.cfg.evaluation)
+        finally:
+            run.data.test_object = held
+        for a in range(3):
+            cells = []
+            for sense in (1, -1):
+                pair = runs[f"{AXES[a]}{'+' if sense > 0 else '-'}"]
+                learned, ref = pair["anfis"], pair["analytical"]
+                for b, seq in enumerate(seqs[a]):
+                    m = (ds.sequence == seq) & (ds.sense == sense)
+                    n = int(min(learned.n_steps[b], ref.n_steps[b]))
+                    if not m.any() or n == 0:
+                        continue
+                    pk, pn = torch.as_tensor(ds.p_k[m]), torch.as_tensor(ds.p_next[m])
+                    nxt, *_ = planner.plan(pk.to(planner.input_lower.dtype), a, sense)
+                    one = float(rotation_about_axis(pk, nxt.double(), a).sum() / rotation_about_axis(pk, pn, a).sum())
+                    p0 = learned.tips[b, 0]
+                    loop = float(rotation_about_axis(p0, learned.fed_back[b, n].double(), a)
+                                 / rotation_about_axis(p0, ref.tips[b, n], a))
+                    cells.append(f"{one:.2f}|{loop:.2f}")
+            tag = "held out" if obj == held else "trained"
+            print(f"  {obj} ({tag}) {AXES[a]}: " + " ".join(cells))
+    print("could the fingertips tell the turn? least squares of the per-step turn, fitted on the training objects; "
+          "range of each grasp's mean predicted turn over its true one:")
+    test_id = ds.object_names.index(held)
+    for a in range(3):
+        for kind, words in TURN_FEATURES.items():
+            ranges = {}
+            for sense in (1, -1):
+                m = (ds.axis == a) & (ds.sense == sense)
+                p = torch.as_tensor(ds.p_k[m])
+                t = rotation_about_axis(p, torch.as_tensor(ds.p_next[m]), a)
+                x = _turn_features(p, kind)
+                train = torch.as_tensor(ds.object[m] != test_id)
+                xt = x[train]
+                w = torch.linalg.solve(xt.T @ xt + 1e-6 * torch.eye(x.shape[1], dtype=x.dtype), xt.T @ t[train])
+                pred = x @ w
+                seq = torch.as_tensor(ds.sequence[m])
+                for part, sel in (("training", train), ("held out", ~train)):
+                    for s in seq[sel].unique().tolist():
+                        g = sel & (seq == s)
+                        ranges.setdefault(part, []).append(float(pred[g].sum() / t[g].sum()))
+            print(f"  {AXES[a]}, {words}: training grasps {min(ranges['training']):.2f}-{max(ranges['training']):.2f}, "
+                  f"held-out grasps {min(ranges['held out']):.2f}-{max(ranges['held out']):.2f}")
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("run_dir", type=Path)
-    ap.add_argument("--grid", choices=sorted(GRIDS), default="full")
+    ap.add_argument("--grid", choices=sorted(GRIDS) + ["none"], default="full", help="the stop thresholds' grid (none: no stops section)")
     ap.add_argument("--squeeze", action="store_true", help="also the physics with three squeeze directions")
+    ap.add_argument("--turn", nargs="*", metavar="OBJECT", default=None,
+                    help="also the fingertip turn per step, grasp by grasp, of the held-out object and of these training objects")
     args = ap.parse_args()
     torch.set_num_threads(1)
     run = load_run(args.run_dir)
     print(f"run {args.run_dir}: held out {run.report['split']['test_object']}")
     with torch.no_grad():
         normals(run)
-        stops(run, GRIDS[args.grid])
+        if args.grid != "none":
+            stops(run, GRIDS[args.grid])
+        if args.turn is not None:
+            turns(run, args.turn)
         if args.squeeze:
             squeeze(run)
     return 0
