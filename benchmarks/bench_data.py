@@ -141,6 +141,22 @@ def main() -> None:
                      f"goal 60 s; grasps {parts['grasps']:.1f} s, planner {parts['rollout']:.1f} s, physics stop "
                      f"{parts['physics_stop']:.1f} s; {len(ds)} samples, {iters} planner iterations, "
                      f"{parts['rollout'] / iters * 1e3:.3f} ms per iteration amortised"))
+        # the physics stop in worker processes against this one, on the training's default data (the extra objects)
+        from anfis_torch.data.generator import GeneratorSettings
+        from anfis_torch.data.objects import DEFAULT_EXTRA_OBJECTS, ObjectFamily
+        from anfis_torch.sim.stop import default_workers
+
+        wide = GeneratorSettings(family=ObjectFamily(count=DEFAULT_EXTRA_OBJECTS))
+        n_auto = max(2, default_workers(10 ** 6))
+        runs = {}
+        for w in (1, n_auto):
+            t = time.perf_counter()
+            runs[w] = (generate_dataset(wide, seed=0, hand=hand, workers=w), time.perf_counter() - t)
+        (d1, s1), (dn, sn) = runs[1], runs[n_auto]
+        p1, pn = d1.metadata["timing_s"]["physics_stop"], dn.metadata["timing_s"]["physics_stop"]
+        rows.append((f"training's data set ({DEFAULT_EXTRA_OBJECTS} extra objects), physics stop in 1 / {n_auto} processes",
+                     f"{p1:.1f} / {pn:.1f} s",
+                     f"{p1 / pn:.2f}x; whole data set {s1:.1f} / {sn:.1f} s; the same data: {d1.checksum() == dn.checksum()}"))
 
     print(f"torch {torch.__version__}, 1 thread, {platform.processor() or platform.machine()}\n")
     print("| measurement | time | comparison |\n|---|---|---|")

@@ -38,11 +38,13 @@ def main(argv: list[str] | None = None) -> int:
                     help="procedural training objects beside the four (ObjectFamily; 0: the four alone, the paper)")
     ap.add_argument("--csv", action="store_true", help="also write the .csv export")
     ap.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's choice)")
+    ap.add_argument("--workers", type=int, default=None,
+                    help="processes for the physics stop (default: the cores other processes leave free)")
     args = ap.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
     settings = GeneratorSettings(planner=AnalyticalSettings(pivot=args.pivot), family=ObjectFamily(count=args.extra_objects))
-    ds = generate_dataset(settings, seed=args.seed, progress=True)
+    ds = generate_dataset(settings, seed=args.seed, progress=True, workers=args.workers)
     raw_counts = ds.metadata["counts"]
     if args.clean != "none":
         ds, report = clean_outliers(ds, scope=args.clean, k=1.5)

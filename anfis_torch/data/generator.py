@@ -110,6 +110,7 @@ def generate_dataset(
     seed: int = 0,
     hand: AllegroHand | None = None,
     progress: bool = False,
+    workers: int | None = None,
 ) -> Dataset:
     """Run the analytical planner over every object, axis, initial grasp and sense.
 
@@ -122,6 +123,8 @@ def generate_dataset(
         seed: seed of the grasp sampling.
         hand: hand model (default ``AllegroHand()``).
         progress: tqdm bars on a tty.
+        workers: processes the physics stop shares the grasps among (``None``: the free cores, one for
+            a small data set: :func:`anfis_torch.sim.stop.default_workers`); the data do not depend on it.
 
     Returns:
         The raw (uncleaned) Dataset; ``metadata`` holds settings, seed, versions, counts and timings.
@@ -131,10 +134,10 @@ def generate_dataset(
         DatasetValueError: the result fails :meth:`Dataset.validate` (a bug, never a quiet bad file).
     """
     with intra_op_threads(1):
-        return _generate(settings or GeneratorSettings(), seed, hand or AllegroHand(), progress)
+        return _generate(settings or GeneratorSettings(), seed, hand or AllegroHand(), progress, workers)
 
 
-def _generate(settings: GeneratorSettings, seed: int, hand: AllegroHand, progress: bool) -> Dataset:
+def _generate(settings: GeneratorSettings, seed: int, hand: AllegroHand, progress: bool, workers: int | None) -> Dataset:
     planner = AnalyticalPlanner(hand, settings.planner)
     t0 = time.perf_counter()
     spa = settings.sequences_per_axis
@@ -190,16 +193,18 @@ def _generate(settings: GeneratorSettings, seed: int, hand: AllegroHand, progres
     objects = Objects(*(torch.cat([getattr(x, f) for x in parts]).repeat_interleave(2, 0) for f in ("shape", "size", "centre", "rot")))
     roll = planner.rollout(p_b, q_b, axis_b, sense_b, progress=progress, objects=objects)
     t_rollout = time.perf_counter() - t1
-    t_physics = 0.0
+    t_physics, n_workers = 0.0, 0
     if settings.physics_stop.enabled:  # end each run before MuJoCo loses the object (anfis_torch.sim.stop)
         from ..sim.grasp import StartGrasp
-        from ..sim.stop import physics_stops
+        from ..sim.stop import default_workers, physics_stops
 
+        n_workers = default_workers(n_seq) if workers is None else workers
         c_s, r_s = torch.cat(centre).numpy(), torch.cat(rot).numpy()
         grasps = [StartGrasp(q=q0_s[s].numpy(), centre=c_s[s], rot=r_s[s], sequence=s) for s in range(n_seq)]
         kept = physics_stops([specs[o] for o in seq_object], grasps, torch.arange(n_seq).repeat_interleave(2).tolist(),
                              roll.q, roll.normal, roll.n_steps, axis_b.tolist(), sense_b.tolist(),
-                             float(settings.planner.step_deg), settings.physics_stop, progress=progress)
+                             float(settings.planner.step_deg), settings.physics_stop, progress=progress,
+                             workers=n_workers)
         roll = roll.cut(kept, StopReason.PHYSICS)
         t_physics = time.perf_counter() - t1 - t_rollout
     n_steps = roll.n_steps  # (B,)
@@ -243,6 +248,7 @@ def _generate(settings: GeneratorSettings, seed: int, hand: AllegroHand, progres
             "frame": "palm_link of urdf/allegro_hand_right (right hand), metres and radians; angle in degrees",
             "fingers": {"f1": "index", "f2": "thumb", "f3": "middle"},
             "timing_s": {"grasps": t_grasps, "rollout": t_rollout, "physics_stop": t_physics, "total": time.perf_counter() - t0},
+            "physics_stop_workers": n_workers,
             "planner_iterations": iterations,
         }
     )

@@ -33,7 +33,7 @@ from .grasp import SettledGrasp, StartGrasp
 from .rollout import PhysicsRollout
 from .settings import PhysicsSettings
 
-__all__ = ["PhysicsStopSettings", "held_steps", "physics_stops"]
+__all__ = ["PARALLEL_MIN_GRASPS", "PhysicsStopSettings", "default_workers", "held_steps", "physics_stops"]
 
 
 def held_steps(sim: PhysicsRollout, settled: SettledGrasp, joints: np.ndarray, normals: np.ndarray | None, n_steps: int,
@@ -68,10 +68,105 @@ def held_steps(sim: PhysicsRollout, settled: SettledGrasp, joints: np.ndarray, n
     return 0
 
 
+#: grasps below which :func:`physics_stops` with ``workers=None`` runs in this process: a worker's
+#: start costs 2-4 s (torch and MuJoCo load, the hand model builds), the stop about 0.1 s a run
+PARALLEL_MIN_GRASPS = 24
+
+
+def default_workers(n_grasps: int) -> int:
+    """Worker processes for the physics stop of ``n_grasps`` grasps: the cores other processes
+    leave free (:func:`~anfis_torch.threads.free_cores`), 1 for fewer than
+    :data:`PARALLEL_MIN_GRASPS` grasps or where there is no interpreter to start (an embedded Python)."""
+    import sys
+
+    from ..threads import free_cores
+
+    if n_grasps < PARALLEL_MIN_GRASPS or not sys.executable:
+        return 1
+    return max(1, min(free_cores(), n_grasps))
+
+
+#: the compiled scenes of a process, by object and physics settings (a worker keeps its own)
+_SIMS: dict = {}
+
+
+def _grasp_stops(physics: Sequence[PhysicsSettings], items: Sequence[tuple], step_deg: float,
+                 settings: PhysicsStopSettings) -> list[list[int]]:
+    """The steps kept by the runs of some grasps, each grasp in every orientation in turn.
+
+    ``items``: ``(object, grasp, [(joints (T+1, F, J), normals (T+1, F, 3) | None, n_steps, axis,
+    sense), ...])`` per grasp; returns the kept steps of each grasp's runs, in order."""
+    torch.set_num_threads(1)  # a worker's ops are tiny; a second thread per worker only competes
+    out = []
+    for obj, grasp, runs in items:
+        kept = [int(r[2]) for r in runs]
+        for ps in physics:
+            sim = _SIMS.get((obj, ps))
+            if sim is None:  # one compiled scene per object and orientation
+                sim = _SIMS[(obj, ps)] = PhysicsRollout(obj, ps)
+            settled = None
+            for j, (q, nrm, _, axis, sense) in enumerate(runs):
+                if kept[j] > 0:
+                    if settled is None:
+                        settled = sim.settle(grasp)
+                    kept[j] = held_steps(sim, settled, q, nrm, kept[j], axis, sense, step_deg, settings)
+        out.append(kept)
+    return out
+
+
+def _in_workers(physics: Sequence[PhysicsSettings], items: list, step_deg: float, settings: PhysicsStopSettings,
+                n_workers: int, bar) -> list[list[int]]:
+    """:func:`_grasp_stops` of ``items`` in ``n_workers`` fresh interpreters
+    (``python -m anfis_torch.sim.stop_worker``), grasp ``k`` in worker ``k % n_workers``.
+
+    Fresh interpreters rather than :mod:`multiprocessing`: a spawned child runs the caller's main
+    module again (a script without the ``__main__`` guard would start it over), and a forked one
+    inherits the parent's OpenMP and MuJoCo state.  Each worker reports a line per grasp (the
+    progress bar) and writes its results to a file; one that fails raises with its stderr."""
+    import os
+    import pickle
+    import subprocess
+    import sys
+    import tempfile
+    import threading
+    from pathlib import Path
+
+    import anfis_torch
+
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    root = str(Path(anfis_torch.__file__).resolve().parent.parent)  # the workers import this very package
+    env["PYTHONPATH"] = os.pathsep.join([root, *filter(None, [os.environ.get("PYTHONPATH")])])
+    with tempfile.TemporaryDirectory(prefix="anfis_physics_stop_") as tmp:
+        procs, pumps = [], []
+        for w in range(n_workers):
+            src, dst, err = (Path(tmp) / f"{name}{w}" for name in ("in", "out", "err"))
+            src.write_bytes(pickle.dumps((list(physics), items[w::n_workers], float(step_deg), settings)))
+            with open(err, "wb") as fe:
+                proc = subprocess.Popen([sys.executable, "-m", "anfis_torch.sim.stop_worker", str(src), str(dst)],
+                                        stdout=subprocess.PIPE, stderr=fe, env=env)
+            procs.append((proc, dst, err))
+            pump = threading.Thread(target=lambda out: [bar.update(1) for _ in out], args=(proc.stdout,), daemon=True)
+            pump.start()
+            pumps.append(pump)
+        for (proc, dst, err), pump in zip(procs, pumps):
+            code = proc.wait()
+            pump.join()
+            proc.stdout.close()
+            if code != 0 or not dst.is_file():
+                tail = err.read_text(errors="replace")[-2000:]
+                raise RuntimeError(f"expected the physics stop's worker to finish, got exit status {code}:\n{tail}")
+        parts = [pickle.loads(dst.read_bytes()) for _, dst, _ in procs]
+    results: list[list[int]] = [[] for _ in items]
+    for w, part in enumerate(parts):
+        for k, res in zip(range(w, len(items), n_workers), part):
+            results[k] = res
+    return results
+
+
 def physics_stops(objects: Sequence[ObjectSpec], grasps: Sequence[StartGrasp], run_grasp: Sequence[int],
                   joints: torch.Tensor, normals: torch.Tensor | None, n_steps: torch.Tensor, axis: Sequence[int],
                   sense: Sequence[int], step_deg: float, settings: PhysicsStopSettings,
-                  progress: bool = False) -> torch.Tensor:
+                  progress: bool = False, workers: int | None = 1) -> torch.Tensor:
     """The steps each run keeps (:func:`held_steps`), every grasp settled once for all its runs.
 
     Args:
@@ -82,6 +177,9 @@ def physics_stops(objects: Sequence[ObjectSpec], grasps: Sequence[StartGrasp], r
             axis, sense: (B,) each run's axis and sense.
         settings: the stop's settings (``enabled`` is the caller's to check).
         progress: a tqdm bar on a tty.
+        workers: processes that share the grasps (``None``: :func:`default_workers`; more than one: worker
+            interpreters, :func:`_in_workers`). Every grasp is simulated from its own settled state, so the
+            result does not hang on the split (tested).
 
     Returns:
         (B,) int64 steps kept, each <= ``n_steps``.
@@ -97,6 +195,8 @@ def physics_stops(objects: Sequence[ObjectSpec], grasps: Sequence[StartGrasp], r
                          f"{joints.shape[0]}, {nb}, {n_steps.shape[0]}, {len(axis)} and {len(sense)}")
     if len(objects) != len(grasps):
         raise ValueError(f"expected one object per grasp, got {len(objects)} objects for {len(grasps)} grasps")
+    if workers is not None and (isinstance(workers, bool) or int(workers) != workers or workers < 1):
+        raise ValueError(f"expected workers >= 1 or None, got {workers!r}")
     # one physics per orientation, made first: a bad orientation name fails before any simulation
     physics = [replace(PhysicsSettings(), gravity=name).with_contact(sliding=float(settings.sliding))
                for name in settings.gravity]
@@ -107,23 +207,22 @@ def physics_stops(objects: Sequence[ObjectSpec], grasps: Sequence[StartGrasp], r
     for i, g in enumerate(run_grasp):
         if int(n_steps[i]) > 0:
             by_grasp.setdefault(int(g), []).append(i)
-    bar = tqdm(total=len(physics) * sum(map(len, by_grasp.values())), desc="physics stop", leave=False,
-               disable=not (progress and sys.stderr.isatty()))
     # a run keeps what holds in every orientation (a prefix of a run that held holds as well)
-    for ps in physics:
-        sims: dict[ObjectSpec, PhysicsRollout] = {}
-        for g, runs in by_grasp.items():
-            sim = sims.get(objects[g])
-            if sim is None:  # one compiled scene per object and orientation
-                sim = sims[objects[g]] = PhysicsRollout(objects[g], ps)
-            settled = None
-            for i in runs:
-                if int(kept[i]) > 0:
-                    if settled is None:
-                        settled = sim.settle(grasps[g])
-                    n_i = None if nrm is None else nrm[i]
-                    kept[i] = held_steps(sim, settled, q[i], n_i, int(kept[i]), int(axis[i]), int(sense[i]), step_deg,
-                                         settings)
-                bar.update(1)
+    items = [(objects[g], grasps[g], [(q[i], None if nrm is None else nrm[i], int(n_steps[i]), int(axis[i]), int(sense[i]))
+                                      for i in runs]) for g, runs in by_grasp.items()]
+    index = list(by_grasp.values())
+    n_workers = default_workers(len(items)) if workers is None else min(int(workers), max(1, len(items)))
+    bar = tqdm(total=len(items), desc="physics stop", unit="grasp", leave=False,
+               disable=not (progress and sys.stderr.isatty()))
+    if n_workers == 1:
+        results = []
+        for it in items:
+            results += _grasp_stops(physics, [it], step_deg, settings)
+            bar.update(1)
+    else:
+        results = _in_workers(physics, items, step_deg, settings, n_workers, bar)
     bar.close()
+    for runs, res in zip(index, results):
+        for i, k in zip(runs, res):
+            kept[i] = k
     return kept

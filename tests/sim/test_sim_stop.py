@@ -119,3 +119,62 @@ def test_the_default_data_set_records_its_physics_stops(dataset):
 def test_settings_refuse_nonsense(bad):
     with pytest.raises(ValueError, match="expected sliding > 0|expected at least one palm orientation"):
         PhysicsStopSettings(**bad)
+
+
+def test_worker_processes_give_the_same_stops(case, dataset):
+    """The grasps shared among two processes: the same steps kept, run for run, as in this one (every
+    grasp is settled and simulated from its own state); bad worker counts are refused."""
+    _, _, _, holding, opening, normals = case
+    seqs = [int(np.flatnonzero(dataset.seq_object == o)[0]) for o in range(3)]  # a grasp of three objects
+    specs = [dataset.object_spec(int(dataset.seq_object[s])) for s in seqs]
+    grasps = [StartGrasp.from_dataset(dataset, s) for s in seqs]
+    axes = [int(dataset.seq_axis[s]) for s in seqs]
+    # each grasp: its own start joints held, and the same joints opening (the object falls out)
+    joints, nrm, run_grasp, axis = [], [], [], []
+    for g, s in enumerate(seqs):
+        q0 = dataset.seq_q0[s]
+        shift = opening - opening[:1]
+        for q in (np.repeat(q0[None], N + 1, 0), q0[None] + shift):
+            joints.append(q)
+            nrm.append(normals)
+            run_grasp.append(g)
+            axis.append(axes[g])
+    joints, nrm = torch.as_tensor(np.stack(joints)), torch.as_tensor(np.stack(nrm))
+    steps = torch.full((len(run_grasp),), N)
+    settings = PhysicsStopSettings(margin_deg=1.0)
+    args = (specs, grasps, run_grasp, joints, nrm, steps, axis, [1, -1] * 3, 0.5, settings)
+    one = physics_stops(*args, workers=1)
+    assert one[1::2].lt(N).all() and one[0::2].eq(N).all()  # the opening runs are cut, the held ones not
+    assert physics_stops(*args, workers=2).tolist() == one.tolist()
+    for bad in (0, 1.5, True):
+        with pytest.raises(ValueError, match="workers"):
+            physics_stops(*args, workers=bad)
+
+
+def test_a_failing_worker_raises_with_its_status(case, dataset, monkeypatch):
+    import sys
+
+    _, _, axis, holding, _, normals = case
+    spec, grasp = dataset.object_spec(int(dataset.seq_object[0])), StartGrasp.from_dataset(dataset, 0)
+    joints = torch.as_tensor(np.stack([holding] * 2))
+    nrm = torch.as_tensor(np.stack([normals] * 2))
+    monkeypatch.setattr(sys, "executable", "/bin/false")  # every worker exits 1 at once
+    with pytest.raises(RuntimeError, match="worker to finish, got exit status 1"):
+        physics_stops([spec, spec], [grasp, grasp], [0, 1], joints, nrm, torch.tensor([N, N]), [axis] * 2, [1, -1], 0.5,
+                      PhysicsStopSettings(), workers=2)
+
+
+def test_default_workers_take_the_free_cores_for_a_large_data_set(monkeypatch):
+    import sys
+
+    import anfis_torch.threads as threads
+    from anfis_torch.sim.stop import PARALLEL_MIN_GRASPS, default_workers
+
+    monkeypatch.setattr(threads, "free_cores", lambda: 2)
+    assert default_workers(PARALLEL_MIN_GRASPS) == 2
+    assert default_workers(PARALLEL_MIN_GRASPS - 1) == 1  # a worker's start costs more than a few grasps
+    monkeypatch.setattr(threads, "free_cores", lambda: 1)  # a busy machine
+    assert default_workers(1000) == 1
+    monkeypatch.setattr(threads, "free_cores", lambda: 2)
+    monkeypatch.setattr(sys, "executable", "")
+    assert default_workers(1000) == 1

@@ -1,0 +1,40 @@
+"""A worker of the physics stop (:func:`anfis_torch.sim.stop.physics_stops` with ``workers`` > 1).
+
+    python -m anfis_torch.sim.stop_worker IN OUT
+
+``IN``: a pickle of ``(physics settings per palm orientation, grasps, step_deg, PhysicsStopSettings)``
+as :func:`anfis_torch.sim.stop._in_workers` writes it; prints a line per grasp done and writes the
+steps kept, a list per grasp, to ``OUT`` (a pickle; replaced whole, never half written).
+"""
+
+from __future__ import annotations
+
+import os
+import pickle
+import sys
+from pathlib import Path
+
+__all__ = ["main"]
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = sys.argv[1:] if argv is None else argv
+    if len(args) != 2:
+        print("usage: python -m anfis_torch.sim.stop_worker IN OUT", file=sys.stderr)
+        return 2
+    from anfis_torch.sim.stop import _grasp_stops  # the package first: it sets the OpenMP wait policy
+
+    physics, items, step_deg, settings = pickle.loads(Path(args[0]).read_bytes())
+    out = []
+    for item in items:
+        out += _grasp_stops(physics, [item], step_deg, settings)
+        print(1, flush=True)
+    dst = Path(args[1])
+    tmp = dst.with_name(dst.name + ".tmp")
+    tmp.write_bytes(pickle.dumps(out))
+    os.replace(tmp, dst)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
