@@ -117,7 +117,10 @@ def _is_foreign(msg: can.Message) -> bool:
 def test_small_latency_is_tolerated(model: HandModel, standin: LoadedPlanner):
     run = run_against_sim(model, standin, quick_config(), SimParams(fault="latency", fault_after_s=0.05, latency_ms=2.0))
     assert run.result.stop_reason == "completed", run.result.message
-    assert run.result.max_reply_s > 0.002  # the probe saw the latency
+    # the probe saw the latency: without it the reply takes 0.35-0.61 ms here, with it 2.18-2.25 ms;
+    # the reply's bus stamp, mapped to local time, may come out a few tenths of a ms early (1.84 ms
+    # once under the CI's load), so the bound lies between the two
+    assert run.result.max_reply_s > 0.0015
     assert_safe_stop_last(run)
 
 
