@@ -23,6 +23,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Dict, Iterator, Optional, Sequence, Tuple
 
@@ -101,21 +102,57 @@ def cached_dataset(cache_dir: Path, seed: int, sequences_per_axis: int = 5,
     objects beside the four named ones (``GeneratorSettings.family``).
     A cached file that does not load (truncated, changed after it was written: its
     checksum, values that fail :meth:`Dataset.validate`) is made again, with a
-    warning naming the reason.
+    warning naming the reason. Processes that ask for the same missing file at once make it
+    once: the first makes it, the others wait for it (:func:`_making`).
     """
     settings = _generator_settings(sequences_per_axis, physics_stop, physics_stop_gravity, extra_objects)
     path = _cache_path(Path(cache_dir), settings, seed, clean)
     if path.exists():
         try:
             return Dataset.load(path, require_checksum=True), path
-        except DatasetFormatError as err:
-            log.warning("the cached data set is unusable, making it again: %s", err)
-    else:
-        log.info("generating the data set (%s): not in the cache", path)
-    ds = generate_dataset(settings, seed=seed, progress=progress)
-    ds = apply_cleaning(ds, clean)
-    ds.save(path)
+        except DatasetFormatError:
+            pass  # judged again below, where no other process is making it
+    with _making(path):
+        if path.exists():  # another process made it while this one waited
+            try:
+                return Dataset.load(path, require_checksum=True), path
+            except DatasetFormatError as err:
+                log.warning("the cached data set is unusable, making it again: %s", err)
+        else:
+            log.info("generating the data set (%s): not in the cache", path)
+        ds = generate_dataset(settings, seed=seed, progress=progress)
+        ds = apply_cleaning(ds, clean)
+        ds.save(path)
     return ds, path
+
+
+@contextmanager
+def _making(path: Path) -> Iterator[None]:
+    """One process at a time makes a cache file: the others wait and then read it (the trials of a
+    sweep, the folds of ``experiment=folds``, started together on an empty cache, would each make
+    the same data set). An exclusive ``flock`` on ``<file>.lock`` beside it; no lock where there is
+    no ``fcntl`` (not POSIX) or the lock file cannot be opened (a read-only cache)."""
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - POSIX here
+        yield
+        return
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fh = open(path.with_suffix(".lock"), "a+")
+    except OSError:
+        yield
+        return
+    with fh:
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            log.info("waiting for another process making the data set %s", path)
+            fcntl.flock(fh, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
 
 
 def bank_arrays(ds: Dataset, pp_residual: bool, pp_frame: str = "palm", pp_reversed: bool = False
