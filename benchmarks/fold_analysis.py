@@ -1,7 +1,7 @@
 """What bounds a trained fold's stops and drops: its learned planner with other stop thresholds
 and other contact normals (analysis: docs/folds.md, "What bounds the stops and the drops").
 
-    python benchmarks/fold_analysis.py RUN_DIR [--squeeze] [--grid small|none] [--turn OBJECT ...]
+    python benchmarks/fold_analysis.py RUN_DIR [--squeeze] [--grid small|none] [--oracle-normals] [--turn OBJECT ...]
 
 RUN_DIR is one fold of ``python train.py -m experiment=folds`` (its ``banks.pt``, ``report.json``
 and ``.hydra/config.yaml``), loaded back as it was evaluated (:func:`anfis_torch.training.load_run`).
@@ -26,6 +26,10 @@ Printed, in one run:
   distances; the nine coordinates about their centroid; those and their products), fitted on
   the fold's training objects, each grasp's mean predicted turn over its run's true one, on
   the training grasps and the held-out ones;
+* ``--oracle-normals``: the stop agreement with the learned planner's checks judged about the
+  analytical run's contact normals at the same step (the object's own: an oracle no fingertip-only
+  planner has) beside its learned ones, with the run's thresholds, the analytical planner's cap,
+  and that cap without the IK-residual stop; and the stop reasons of the runs that still disagree;
 * ``--squeeze``: MuJoCo physics of the learned plans (the run's physics settings and frictions)
   with the squeeze along the learned normals, away from the centroid, and halfway between
   (about 20 s per direction): grasps dropped, ratios, off-axis.
@@ -54,7 +58,8 @@ from anfis_torch.planning import AnalyticalPlanner, AnalyticalSettings, Feasibil
 from anfis_torch.training import load_run
 from anfis_torch.training.physics import physics_check
 from anfis_torch.training.pipeline import evaluation_grasps, held_out_runs
-from anfis_torch.training.stops import free_rollout, stop_distances, validation_runs, validation_states
+from anfis_torch.planning import StopReason
+from anfis_torch.training.stops import first_refusal, free_rollout, stop_distances, validation_runs, validation_states
 
 AXES = "XYZ"
 GRIDS = {
@@ -245,11 +250,60 @@ def turns(run, objects) -> None:
                   f"held-out grasps {min(ranges['held out']):.2f}-{max(ranges['held out']):.2f}")
 
 
+def oracle_normals(run) -> None:
+    hand = _hand()
+    analytical = AnalyticalPlanner(hand)
+    settings = analytical.settings
+    step = float(settings.step_deg)
+    tol = float(run.cfg.evaluation.stop_tol_deg) / step + 1e-9
+    planner = run.planner
+    dtype = planner.input_lower.dtype
+    _, runs, _ = held_out_runs(planner, hand, analytical, run.data, run.cfg.evaluation)
+    grasps, _ = evaluation_grasps(run.data, int(run.cfg.evaluation.max_grasps))
+    res_tol = float(run.report["stop_calibration"]["residual_tol_mm"]) / 1000.0
+    variants = {
+        "the run's thresholds": planner.feasibility,
+        f"the analytical cap ({settings.cap_deg:g} deg)": Feasibility(hand, settings, residual_tol=res_tol, dtype=dtype),
+        "that cap, no IK-residual stop": Feasibility(hand, settings, residual_tol=math.inf, dtype=dtype),
+    }
+    agree = {name: [0, 0] for name in variants}
+    learned_agree = 0
+    pairs: dict = {}
+    total = 0
+    for a in range(3):
+        n = int(round(float(run.cfg.evaluation.max_angle_deg[AXES[a]]) / step))
+        for sense in (1, -1):
+            ref = runs[f"{AXES[a]}{'+' if sense > 0 else '-'}"]["analytical"]
+            tips, joints, normals = free_rollout(planner, hand, grasps[a][0], a, sense, n)
+            row = torch.arange(1, n + 1).clamp(max=ref.normals.shape[1] - 1)
+            ref_n = ref.normals[:, row].to(dtype)  # the object's normal at the same step (the last past its stop)
+            total += len(ref.n_steps)
+            learned_agree += int(((first_refusal(planner.feasibility, tips, joints, normals) - ref.n_steps).abs()
+                                  <= tol).sum())
+            for name, feas in variants.items():
+                steps = first_refusal(feas, tips, joints, ref_n)
+                ok = (steps - ref.n_steps).abs() <= tol
+                agree[name][0] += int(ok.sum())
+                if name.startswith("the analytical cap"):
+                    for i in torch.nonzero(~ok)[:, 0].tolist():
+                        k = int(steps[i])
+                        code = 0 if k >= n else int(feas(tips[i, k:k + 1], joints[i, k:k + 1], ref_n[i, k:k + 1])[0])
+                        key = (StopReason(code).label if code else "max_angle", StopReason(int(ref.reason[i])).label)
+                        pairs[key] = pairs.get(key, 0) + 1
+    print(f"stops about the object's own normals (oracle, analysis only; {total} held-out runs): learned normals, "
+          f"the run's thresholds {learned_agree / total:.0%}; object's normals: "
+          + ", ".join(f"{name} {v[0] / total:.0%}" for name, v in agree.items()))
+    print("  still disagreeing with the analytical cap (learned stop / analytical stop: runs): "
+          + ", ".join(f"{k[0]} / {k[1]}: {v}" for k, v in sorted(pairs.items(), key=lambda x: -x[1])))
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("run_dir", type=Path)
     ap.add_argument("--grid", choices=sorted(GRIDS) + ["none"], default="full", help="the stop thresholds' grid (none: no stops section)")
     ap.add_argument("--squeeze", action="store_true", help="also the physics with three squeeze directions")
+    ap.add_argument("--oracle-normals", action="store_true",
+                    help="also the stops judged about the object's own contact normals (an oracle)")
     ap.add_argument("--turn", nargs="*", metavar="OBJECT", default=None,
                     help="also the fingertip turn per step, grasp by grasp, of the held-out object and of these training objects")
     args = ap.parse_args()
@@ -260,6 +314,8 @@ def main() -> int:
         normals(run)
         if args.grid != "none":
             stops(run, GRIDS[args.grid])
+        if args.oracle_normals:
+            oracle_normals(run)
         if args.turn is not None:
             turns(run, args.turn)
         if args.squeeze:
