@@ -86,24 +86,20 @@ def default_workers(n_grasps: int) -> int:
     return max(1, min(free_cores(), n_grasps))
 
 
-#: the compiled scenes of a process, by object and physics settings (a worker keeps its own)
-_SIMS: dict = {}
-
-
 def _grasp_stops(physics: Sequence[PhysicsSettings], items: Sequence[tuple], step_deg: float,
-                 settings: PhysicsStopSettings) -> list[list[int]]:
+                 settings: PhysicsStopSettings, sims: dict) -> list[list[int]]:
     """The steps kept by the runs of some grasps, each grasp in every orientation in turn.
 
     ``items``: ``(object, grasp, [(joints (T+1, F, J), normals (T+1, F, 3) | None, n_steps, axis,
-    sense), ...])`` per grasp; returns the kept steps of each grasp's runs, in order."""
-    torch.set_num_threads(1)  # a worker's ops are tiny; a second thread per worker only competes
+    sense), ...])`` per grasp; ``sims``: the compiled scenes by object and orientation, filled as
+    needed (the caller's, for one data set); returns the kept steps of each grasp's runs, in order."""
     out = []
     for obj, grasp, runs in items:
         kept = [int(r[2]) for r in runs]
         for ps in physics:
-            sim = _SIMS.get((obj, ps))
+            sim = sims.get((obj, ps))
             if sim is None:  # one compiled scene per object and orientation
-                sim = _SIMS[(obj, ps)] = PhysicsRollout(obj, ps)
+                sim = sims[(obj, ps)] = PhysicsRollout(obj, ps)
             settled = None
             for j, (q, nrm, _, axis, sense) in enumerate(runs):
                 if kept[j] > 0:
@@ -138,24 +134,31 @@ def _in_workers(physics: Sequence[PhysicsSettings], items: list, step_deg: float
     env["PYTHONPATH"] = os.pathsep.join([root, *filter(None, [os.environ.get("PYTHONPATH")])])
     with tempfile.TemporaryDirectory(prefix="anfis_physics_stop_") as tmp:
         procs, pumps = [], []
-        for w in range(n_workers):
-            src, dst, err = (Path(tmp) / f"{name}{w}" for name in ("in", "out", "err"))
-            src.write_bytes(pickle.dumps((list(physics), items[w::n_workers], float(step_deg), settings)))
-            with open(err, "wb") as fe:
-                proc = subprocess.Popen([sys.executable, "-m", "anfis_torch.sim.stop_worker", str(src), str(dst)],
-                                        stdout=subprocess.PIPE, stderr=fe, env=env)
-            procs.append((proc, dst, err))
-            pump = threading.Thread(target=lambda out: [bar.update(1) for _ in out], args=(proc.stdout,), daemon=True)
-            pump.start()
-            pumps.append(pump)
-        for (proc, dst, err), pump in zip(procs, pumps):
-            code = proc.wait()
-            pump.join()
-            proc.stdout.close()
-            if code != 0 or not dst.is_file():
-                tail = err.read_text(errors="replace")[-2000:]
-                raise RuntimeError(f"expected the physics stop's worker to finish, got exit status {code}:\n{tail}")
-        parts = [pickle.loads(dst.read_bytes()) for _, dst, _ in procs]
+        try:
+            for w in range(n_workers):
+                src, dst, err = (Path(tmp) / f"{name}{w}" for name in ("in", "out", "err"))
+                src.write_bytes(pickle.dumps((list(physics), items[w::n_workers], float(step_deg), settings)))
+                with open(err, "wb") as fe:
+                    proc = subprocess.Popen([sys.executable, "-m", "anfis_torch.sim.stop_worker", str(src), str(dst)],
+                                            stdout=subprocess.PIPE, stderr=fe, env=env)
+                procs.append((proc, dst, err))
+                pump = threading.Thread(target=lambda out: [bar.update(1) for _ in out], args=(proc.stdout,),
+                                        daemon=True)
+                pump.start()
+                pumps.append(pump)
+            for (proc, dst, err), pump in zip(procs, pumps):
+                code = proc.wait()
+                pump.join()
+                if code != 0 or not dst.is_file():
+                    tail = err.read_text(errors="replace")[-2000:]
+                    raise RuntimeError(f"expected the physics stop's worker to finish, got exit status {code}:\n{tail}")
+            parts = [pickle.loads(dst.read_bytes()) for _, dst, _ in procs]
+        finally:  # a worker that failed, or an interrupt here: none of them runs on
+            for proc, _, _ in procs:
+                if proc.poll() is None:
+                    proc.kill()
+                    proc.wait()
+                proc.stdout.close()
     results: list[list[int]] = [[] for _ in items]
     for w, part in enumerate(parts):
         for k, res in zip(range(w, len(items), n_workers), part):
@@ -215,9 +218,9 @@ def physics_stops(objects: Sequence[ObjectSpec], grasps: Sequence[StartGrasp], r
     bar = tqdm(total=len(items), desc="physics stop", unit="grasp", leave=False,
                disable=not (progress and sys.stderr.isatty()))
     if n_workers == 1:
-        results = []
+        results, sims = [], {}
         for it in items:
-            results += _grasp_stops(physics, [it], step_deg, settings)
+            results += _grasp_stops(physics, [it], step_deg, settings, sims)
             bar.update(1)
     else:
         results = _in_workers(physics, items, step_deg, settings, n_workers, bar)

@@ -22,12 +22,14 @@ def main(argv: list[str] | None = None) -> int:
     if len(args) != 2:
         print("usage: python -m anfis_torch.sim.stop_worker IN OUT", file=sys.stderr)
         return 2
-    from anfis_torch.sim.stop import _grasp_stops  # the package first: it sets the OpenMP wait policy
+    from anfis_torch.sim.stop import _grasp_stops  # the package before torch: it sets the OpenMP wait policy
+    import torch
 
+    torch.set_num_threads(1)  # the ops are tiny; a second thread per worker only competes
     physics, items, step_deg, settings = pickle.loads(Path(args[0]).read_bytes())
-    out = []
+    out, sims = [], {}
     for item in items:
-        out += _grasp_stops(physics, [item], step_deg, settings)
+        out += _grasp_stops(physics, [item], step_deg, settings, sims)
         print(1, flush=True)
     dst = Path(args[1])
     tmp = dst.with_name(dst.name + ".tmp")
