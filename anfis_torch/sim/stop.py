@@ -22,7 +22,7 @@ Shapes: B runs, T steps, F fingers, J joints.
 from __future__ import annotations
 
 from dataclasses import replace
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 import torch
@@ -87,18 +87,19 @@ def default_workers(n_grasps: int) -> int:
 
 
 def _grasp_stops(physics: Sequence[PhysicsSettings], items: Sequence[tuple], step_deg: float,
-                 settings: PhysicsStopSettings, sims: dict) -> list[list[int]]:
+                 settings: PhysicsStopSettings, done: Callable[[], object]) -> list[list[int]]:
     """The steps kept by the runs of some grasps, each grasp in every orientation in turn.
 
     ``items``: ``(object, grasp, [(joints (T+1, F, J), normals (T+1, F, 3) | None, n_steps, axis,
-    sense), ...])`` per grasp; ``sims``: the compiled scenes by object and orientation, filled as
-    needed (the caller's, for one data set); returns the kept steps of each grasp's runs, in order."""
+    sense), ...])`` per grasp; ``done`` is called after each grasp (a progress bar, a worker's
+    line); returns the kept steps of each grasp's runs, in order."""
+    sims: dict = {}  # one compiled scene per object and orientation
     out = []
     for obj, grasp, runs in items:
         kept = [int(r[2]) for r in runs]
         for ps in physics:
             sim = sims.get((obj, ps))
-            if sim is None:  # one compiled scene per object and orientation
+            if sim is None:
                 sim = sims[(obj, ps)] = PhysicsRollout(obj, ps)
             settled = None
             for j, (q, nrm, _, axis, sense) in enumerate(runs):
@@ -107,7 +108,14 @@ def _grasp_stops(physics: Sequence[PhysicsSettings], items: Sequence[tuple], ste
                         settled = sim.settle(grasp)
                     kept[j] = held_steps(sim, settled, q, nrm, kept[j], axis, sense, step_deg, settings)
         out.append(kept)
+        done()
     return out
+
+
+def _count_lines(stream, bar) -> None:
+    """One step of ``bar`` per line a worker prints, until it closes its output."""
+    for _ in stream:
+        bar.update(1)
 
 
 def _in_workers(physics: Sequence[PhysicsSettings], items: list, step_deg: float, settings: PhysicsStopSettings,
@@ -142,8 +150,7 @@ def _in_workers(physics: Sequence[PhysicsSettings], items: list, step_deg: float
                     proc = subprocess.Popen([sys.executable, "-m", "anfis_torch.sim.stop_worker", str(src), str(dst)],
                                             stdout=subprocess.PIPE, stderr=fe, env=env)
                 procs.append((proc, dst, err))
-                pump = threading.Thread(target=lambda out: [bar.update(1) for _ in out], args=(proc.stdout,),
-                                        daemon=True)
+                pump = threading.Thread(target=_count_lines, args=(proc.stdout, bar), daemon=True)
                 pump.start()
                 pumps.append(pump)
             for (proc, dst, err), pump in zip(procs, pumps):
@@ -218,10 +225,7 @@ def physics_stops(objects: Sequence[ObjectSpec], grasps: Sequence[StartGrasp], r
     bar = tqdm(total=len(items), desc="physics stop", unit="grasp", leave=False,
                disable=not (progress and sys.stderr.isatty()))
     if n_workers == 1:
-        results, sims = [], {}
-        for it in items:
-            results += _grasp_stops(physics, [it], step_deg, settings, sims)
-            bar.update(1)
+        results = _grasp_stops(physics, items, step_deg, settings, lambda: bar.update(1))
     else:
         results = _in_workers(physics, items, step_deg, settings, n_workers, bar)
     bar.close()

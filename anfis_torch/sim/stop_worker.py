@@ -9,7 +9,6 @@ steps kept, a list per grasp, to ``OUT`` (a pickle; replaced whole, never half w
 
 from __future__ import annotations
 
-import os
 import pickle
 import sys
 from pathlib import Path
@@ -22,19 +21,14 @@ def main(argv: list[str] | None = None) -> int:
     if len(args) != 2:
         print("usage: python -m anfis_torch.sim.stop_worker IN OUT", file=sys.stderr)
         return 2
-    from anfis_torch.sim.stop import _grasp_stops  # the package before torch: it sets the OpenMP wait policy
+    from anfis_torch.io import write_bytes  # the package before torch: it sets the OpenMP wait policy
+    from anfis_torch.sim.stop import _grasp_stops
     import torch
 
     torch.set_num_threads(1)  # the ops are tiny; a second thread per worker only competes
     physics, items, step_deg, settings = pickle.loads(Path(args[0]).read_bytes())
-    out, sims = [], {}
-    for item in items:
-        out += _grasp_stops(physics, [item], step_deg, settings, sims)
-        print(1, flush=True)
-    dst = Path(args[1])
-    tmp = dst.with_name(dst.name + ".tmp")
-    tmp.write_bytes(pickle.dumps(out))
-    os.replace(tmp, dst)
+    out = _grasp_stops(physics, items, step_deg, settings, lambda: print(1, flush=True))  # a line per grasp
+    write_bytes(args[1], pickle.dumps(out))
     return 0
 
 
