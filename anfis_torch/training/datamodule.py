@@ -107,13 +107,8 @@ def cached_dataset(cache_dir: Path, seed: int, sequences_per_axis: int = 5,
     """
     settings = _generator_settings(sequences_per_axis, physics_stop, physics_stop_gravity, extra_objects)
     path = _cache_path(Path(cache_dir), settings, seed, clean)
-    if path.exists():
-        try:
-            return Dataset.load(path, require_checksum=True), path
-        except DatasetFormatError:
-            pass  # judged again below, where no other process is making it
-    with _making(path):
-        if path.exists():  # another process made it while this one waited
+    with _making(path):  # another process making this file finishes first; then it is read here
+        if path.exists():
             try:
                 return Dataset.load(path, require_checksum=True), path
             except DatasetFormatError as err:
@@ -128,26 +123,23 @@ def cached_dataset(cache_dir: Path, seed: int, sequences_per_axis: int = 5,
 
 @contextmanager
 def _making(path: Path) -> Iterator[None]:
-    """One process at a time makes a cache file: the others wait and then read it (the trials of a
-    sweep, the folds of ``experiment=folds``, started together on an empty cache, would each make
-    the same data set). An exclusive ``flock`` on ``<file>.lock`` beside it; no lock where there is
+    """One process at a time reads or makes a cache file: the others wait, then read what it made
+    (the trials of a sweep, the folds of ``experiment=folds``, started together on an empty cache,
+    would each make the same data set; a read takes about a second). An exclusive ``flock`` on ``<file>.lock`` beside it; no lock where there is
     no ``fcntl`` (not POSIX) or the lock file cannot be opened (a read-only cache)."""
     try:
         import fcntl
-    except ImportError:  # pragma: no cover - POSIX here
-        yield
-        return
-    try:
+
         path.parent.mkdir(parents=True, exist_ok=True)
         fh = open(path.with_suffix(".lock"), "a+")
-    except OSError:
+    except (ImportError, OSError):  # not POSIX, or a read-only cache: no lock
         yield
         return
     with fh:
         try:
             fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
-            log.info("waiting for another process making the data set %s", path)
+            log.info("waiting for another process reading or making the data set %s", path)
             fcntl.flock(fh, fcntl.LOCK_EX)
         try:
             yield
