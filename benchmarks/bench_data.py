@@ -144,10 +144,10 @@ def main() -> None:
         # the physics stop in worker processes against this one, on the training's default data (the extra objects)
         from anfis_torch.data.generator import GeneratorSettings
         from anfis_torch.data.objects import DEFAULT_EXTRA_OBJECTS, ObjectFamily
-        from anfis_torch.sim.stop import default_workers
+        from anfis_torch.threads import free_cores
 
         wide = GeneratorSettings(family=ObjectFamily(count=DEFAULT_EXTRA_OBJECTS))
-        n_auto = max(2, default_workers(10 ** 6))
+        n_auto = max(2, free_cores())
         runs = {}
         for w in (1, n_auto):
             t = time.perf_counter()
