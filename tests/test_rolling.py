@@ -58,6 +58,56 @@ def test_the_joints_stay_the_ik_posture_of_the_centres(hand, planner, grasp):
     assert float((again.q - res.q_next).abs().max()) < 1e-4
 
 
+@pytest.mark.parametrize("axis", [0, 1, 2])
+def test_the_step_needs_of_the_object_only_its_normals_at_the_fingertips(planner, grasp, axis):
+    """Where the sphere ends touch, the rolling step about the object's normals alone (no shape, no
+    pose) is the step about the object; normals tilted by 10 degrees give another step."""
+    for p, q, obj in grasp:
+        res = planner.step(p, q, axis, -1, objects=obj)
+        n = planner.normals(p, q, obj)
+        p_next, q_next = planner.step_about_normals(p, q, n, axis, -1)
+        assert float((p_next - res.p_next).norm(dim=-1).max()) < 1e-9
+        assert float((q_next - res.q_next).abs().max()) < 1e-8
+        tilted = n + 0.18 * torch.linalg.cross(n, torch.tensor([0.0, 0.0, 1.0], dtype=n.dtype).expand_as(n), dim=-1)
+        other, _ = planner.step_about_normals(p, q, tilted / tilted.norm(dim=-1, keepdim=True), axis, -1)
+        assert float((other - res.p_next).norm(dim=-1).max()) > 1e-6  # about 1.5 % of a 0.26 mm step
+
+
+def test_where_a_fingertip_side_touches_the_step_needs_where_along_it(default_dataset):
+    """The default data set's sphere about Y from its second grasp: from step 12 the index finger
+    touches the sphere with its side; the step about the normals needs where along the fingertip
+    (then it is the step about the object up to the micrometre gaps the steps leave, under the
+    planner's 5 um no-slip tolerance)."""
+    ds = default_dataset
+    planner = AnalyticalPlanner(AllegroHand(dtype=torch.float64))
+    seq = int(np.nonzero((ds.seq_object == 0) & (ds.seq_axis == 1))[0][1])
+    objects = ds.object_spec(0).objects(torch.as_tensor(ds.seq_centre[seq : seq + 1]), torch.as_tensor(ds.seq_rot[seq : seq + 1]))
+    r = planner.rollout(torch.as_tensor(ds.seq_p0[seq : seq + 1]), torch.as_tensor(ds.seq_q0[seq : seq + 1]), 1, 1,
+                        max_steps=16, objects=objects)
+    assert int(r.n_steps[0]) == 16
+    k = 16
+    at = type(objects)(objects.shape, objects.size, r.obj_centre[:, k], r.obj_rot[:, k])
+    p, q = r.p[:, k], r.q[:, k]
+    along, n = planner.contacts(p, q, at)
+    assert float(along.min()) < 0.97  # a side contact
+    res = planner.step(p, q, 1, 1, objects=at)
+    exact, _ = planner.step_about_normals(p, q, n, 1, 1, along=along)
+    sphere_end, _ = planner.step_about_normals(p, q, n, 1, 1)
+    assert float((exact - res.p_next).norm(dim=-1).max()) < 3e-6
+    assert float((sphere_end - res.p_next).norm(dim=-1).max()) > 1e-5
+    with pytest.raises(ValueError, match="expected along"):
+        planner.step_about_normals(p, q, n, 1, 1, along=along + 1)
+
+
+def test_the_step_about_normals_refuses_what_are_not_normals(planner, grasp):
+    p, q, obj = grasp[0]
+    n = planner.normals(p, q, obj)
+    with pytest.raises(ValueError, match="expected unit normals"):
+        planner.step_about_normals(p, q, 2 * n, 0, 1)
+    with pytest.raises(ValueError, match="expected normal of shape"):
+        planner.step_about_normals(p, q, n[:, :2], 0, 1)
+
+
 def test_rolling_rollout_records_poses_and_normals(planner, grasp):
     p, q, obj = grasp[1]
     r = planner.rollout(p, q, 0, 1, max_steps=6, objects=obj)

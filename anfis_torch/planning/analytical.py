@@ -457,9 +457,16 @@ class AnalyticalPlanner:
 
     def normals(self, p: Tensor, q: Tensor, objects: Objects) -> Tensor:
         """Outward contact normals of the objects where the fingertips touch them: (B, F, 3)."""
+        return self.contacts(p, q, objects)[1]
+
+    def contacts(self, p: Tensor, q: Tensor, objects: Objects) -> tuple[Tensor, Tensor]:
+        """Where the fingertips touch the objects: ``along`` (B, F), the contact's position along each
+        capsule fingertip (1: the sphere end, less: its side), and the outward normals (B, F, 3)
+        there (what :meth:`step_about_normals` needs of the object)."""
         with torch.inference_mode():
             _, tip_rot = self.hand.tip_pose_f(q)
-            return self._contacts(p, tip_rot, objects)[2].clone()
+            t, _, normal, _ = self._contacts(p, tip_rot, objects)
+            return t.clone(), normal.clone()
 
     def _contacts(self, p: Tensor, tip_rot: Tensor, objects: Objects) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         """Where the capsule fingertips touch the objects (:func:`~.contact.capsule_contact`).
@@ -539,7 +546,63 @@ class AnalyticalPlanner:
         return self._rolling_step(p, q, axis, sense, area0, objects)
 
     def _rolling_step(self, p: Tensor, q: Tensor, axis: Tensor, sense: Tensor, area0: Tensor, objects: Objects):
-        """The rolling model's step (``docs/analytical_planner.md``).
+        """The rolling model's step (``docs/analytical_planner.md``): :meth:`_roll` about the contacts
+        the fingertips have on ``objects``, the objects moved by the step, and the checks."""
+        chain, t, opt = self.hand.chain, self.tensors, self.options
+        _, tip_rot = fk_pose(q, chain)
+        t_c, contact, normal, _ = self._contacts(p, tip_rot, objects)  # the object's point nearest each fingertip
+        q_next, p_next, residual, err, rmat, pivot = self._roll(p, q, axis, sense, tip_rot, t_c, contact, normal)
+        moved = objects.moved(rmat, pivot[:, 0])
+        _, tip_rot = fk_pose(q_next, chain)
+        friction, contact_dir, gap = self._contact_terms(p_next, tip_rot, moved)
+        err = torch.maximum(err, gap)
+        reason = check_state(p_next, q_next, tip_rot, residual, area0, t, opt, friction, contact_dir, err)
+        return p_next, q_next, reason, residual, moved, err, -friction
+
+    def step_about_normals(self, p: Tensor, q: Tensor, normal: Tensor, axis: int | Tensor, sense: int | Tensor,
+                           along: Tensor | None = None) -> tuple[Tensor, Tensor]:
+        """The rolling step about given contact normals, with no object: what the step needs of the object.
+
+        The rolling step (:meth:`step`) asks of the object only where it touches each fingertip
+        and its normal there: with the contact ``t`` along the capsule fingertip (1: the sphere
+        end) and no gap it is ``a + t (c - a) - r n`` (``a`` the distal joint, ``c`` the sphere
+        centre), so the step is a function of the fingertips, the joints, the normals and ``t``
+        alone, not of the object's shape or curvature (``docs/folds.md``, "What the step needs of
+        the object"). No checks: this is the step, not whether to take it.
+
+        Args:
+            p: (B, F, 3) fingertip-sphere centres; q: (B, F, J) joints (the IK warm start);
+            normal: (B, F, 3) outward unit normals of the object where it touches the fingertips;
+            axis: int or (B,) in {0, 1, 2}; sense: int or (B,) in {+1, -1};
+            along: (B, F) the contacts' ``t`` in [0, 1] (default 1: the sphere ends touch).
+
+        Returns:
+            p_next (B, F, 3), q_next (B, F, J).
+        """
+        p, q, axis_t, sense_t = self._inputs(p, q, axis, sense)
+        normal = torch.as_tensor(normal, dtype=p.dtype, device=p.device)
+        if normal.shape != p.shape:
+            raise ValueError(f"expected normal of shape {tuple(p.shape)} (as p), got {tuple(normal.shape)}")
+        length = torch.linalg.vector_norm(normal, dim=-1)
+        if not bool(((length - 1.0).abs() < 1e-6).all()):
+            raise ValueError(f"expected unit normals, got lengths {length.min().item():.6g}-{length.max().item():.6g}")
+        if along is None:
+            along = torch.ones_like(p[..., 0])
+        along = torch.as_tensor(along, dtype=p.dtype, device=p.device)
+        if along.shape != p.shape[:-1] or not bool(((along >= 0) & (along <= 1)).all()):
+            raise ValueError(f"expected along of shape {tuple(p.shape[:-1])} in [0, 1], got {tuple(along.shape)} "
+                             f"in [{along.min().item():.3g}, {along.max().item():.3g}]")
+        with torch.inference_mode():
+            _, tip_rot = fk_pose(q, self.hand.chain)
+            joint = p - torch.matmul(tip_rot, self.hand.chain.tip)[..., 0]  # (B, F, 3) distal joints
+            contact = joint + along[..., None] * (p - joint) - self.options.tip_radius * normal
+            q_next, p_next, *_ = self._roll(p, q, axis_t, sense_t, tip_rot, along, contact, normal)
+        return p_next.clone(), q_next.clone()
+
+    def _roll(self, p: Tensor, q: Tensor, axis: Tensor, sense: Tensor, tip_rot: Tensor, t_c: Tensor, contact: Tensor,
+              normal: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor]:
+        """The rolling step about the contacts ``contact`` (B, F, 3) on the object, outward normals
+        ``normal`` (B, F, 3) there, at ``t_c`` (B, F) along each capsule fingertip.
 
         With ``x`` the object's surface point nearest a fingertip sphere, ``m`` the sphere's
         material point facing it and ``R`` the step's rotation about the pivot ``o``, ``m``
@@ -548,12 +611,14 @@ class AnalyticalPlanner:
         steps on the remaining no-slip error ``e = m* - m(IK(c*))``: along the IK's
         postures ``dq = J_c^+ dc``, so ``dm/dc = J_m J_c^+`` (the Jacobians of the centre and
         of the material point). The joints are the IK's posture of the centres throughout.
+
+        Returns:
+            q_next (B, F, J), p_next (B, F, 3), IK residual (B, F), no-slip error (B, F), the step's
+            rotation (B, 3, 3), the pivot (B, 1, 3).
         """
         chain, t, opt = self.hand.chain, self.tensors, self.options
         rmat = axis_rotation(axis, sense.to(p.dtype) * opt.step_rad)  # (B, 3, 3)
         pivot = p[:, 1:2] if opt.pivot_thumb else p.mean(1, keepdim=True)  # (B, 1, 3)
-        _, tip_rot = fk_pose(q, chain)
-        t_c, contact, normal, _ = self._contacts(p, tip_rot, objects)  # the object's point nearest each fingertip
         # the fingertip's material point facing the contact, on the capsule (distal-link frame); it goes
         # where the object's point goes, which also closes any gap or penetration left by the previous step
         m_local = t_c[..., None, None] * chain.tip + torch.matmul(
@@ -584,12 +649,7 @@ class AnalyticalPlanner:
             dm_dc = torch.matmul(jac_m, torch.matmul(jc_t, torch.linalg.inv(torch.matmul(jac_c, jc_t))))  # (B, F, 3, 3)
             step = torch.linalg.solve(dm_dc, slip[..., None])[..., 0]
             c_target = c_target + torch.where(open_[..., None], step, torch.zeros_like(step))
-        moved = objects.moved(rmat, pivot[:, 0])
-        _, tip_rot = fk_pose(q_next, chain)
-        friction, contact_dir, gap = self._contact_terms(p_next, tip_rot, moved)
-        err = torch.maximum(err, gap)
-        reason = check_state(p_next, q_next, tip_rot, residual, area0, t, opt, friction, contact_dir, err)
-        return p_next, q_next, reason, residual, moved, err, -friction
+        return q_next, p_next, residual, err, rmat, pivot
 
     def _inputs(self, p, q, axis, sense):
         h = self.hand
