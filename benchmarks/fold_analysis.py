@@ -2,6 +2,7 @@
 and other contact normals (analysis: docs/folds.md, "What bounds the stops and the drops").
 
     python benchmarks/fold_analysis.py RUN_DIR [--squeeze] [--grid small|none] [--oracle-normals] [--turn OBJECT ...]
+                                       [--normal-step]
 
 RUN_DIR is one fold of ``python train.py -m experiment=folds`` (its ``banks.pt``, ``report.json``
 and ``.hydra/config.yaml``), loaded back as it was evaluated (:func:`anfis_torch.training.load_run`).
@@ -30,6 +31,14 @@ Printed, in one run:
   analytical run's contact normals at the same step (the object's own: an oracle no fingertip-only
   planner has) beside its learned ones, with the run's thresholds, the analytical planner's cap,
   and that cap without the IK-residual stop; and the stop reasons of the runs that still disagree;
+* ``--normal-step``: what the step needs of the object. The analytical rolling step about the
+  data set's contact normals alone (:meth:`~anfis_torch.planning.AnalyticalPlanner.step_about_normals`:
+  no shape, no pose) against the data set's own next fingertips (median, 99th percentile and
+  largest distance, over a sample of every object's steps); on the held-out object, per axis,
+  the one-step fingertip turn over the data's (the mean and the range over its runs) of the PP
+  bank, of the rolling step about the learned normals and about the object's own; and for the
+  sphere's start grasps, balls of other sizes through the same fingertips (centres moved along
+  the fingertip triangle's normal): the turn their steps need, over the sphere's;
 * ``--squeeze``: MuJoCo physics of the learned plans (the run's physics settings and frictions)
   with the squeeze along the learned normals, away from the centroid, and halfway between
   (about 20 s per direction): grasps dropped, ratios, off-axis.
@@ -250,6 +259,87 @@ def turns(run, objects) -> None:
                   f"held-out grasps {min(ranges['held out']):.2f}-{max(ranges['held out']):.2f}")
 
 
+def _turn_ratios(turn, data_turn, run_of) -> str:
+    """``mean (lo-hi)`` of ``turn`` over ``data_turn`` ((N,) each, in the step's sense), overall and per run
+    (``run_of`` (N,) ids)."""
+    per = [float(turn[run_of == r].sum() / data_turn[run_of == r].sum()) for r in run_of.unique().tolist()]
+    return f"{float(turn.sum() / data_turn.sum()):.3f} ({min(per):.3f}-{max(per):.3f})"
+
+
+def normal_step(run, samples: int = 3000, shifts_mm=(-20, -10, 10, 20)) -> None:
+    hand = _hand()
+    analytical = AnalyticalPlanner(hand)
+    ds = run.data.dataset
+    planner = run.planner
+    dtype = planner.input_lower.dtype
+    gen = torch.Generator().manual_seed(0)
+    pick = torch.randperm(len(ds.p_k), generator=gen)[:samples].numpy()
+    p, q, n = (torch.as_tensor(x[pick]) for x in (ds.p_k, ds.q_k, ds.n_k))
+    nxt, _ = analytical.step_about_normals(p, q, n, torch.as_tensor(ds.axis[pick]), torch.as_tensor(ds.sense[pick]))
+    err = (nxt - torch.as_tensor(ds.p_next[pick])).norm(dim=-1).amax(-1) * 1e6  # (N,) um
+    step = (torch.as_tensor(ds.p_next[pick]) - p).norm(dim=-1).amax(-1) * 1e6
+    # a contact on a fingertip's side has its normal square to the fingertip (the sphere end's points back from it)
+    tip_rot = hand.tip_pose_f(q)[1]
+    axis_dir = torch.matmul(tip_rot, hand.chain.tip)[..., 0]
+    side = ((n * axis_dir).sum(-1) / axis_dir.norm(dim=-1)).amax(-1) > -1e-6  # (N,)
+    print(f"the rolling step about the data's normals alone against the data's next fingertips ({len(pick)} steps of "
+          f"every object; a step moves a fingertip {float(step.median()):.0f} um):")
+    for words, m in (("the sphere ends touching", ~side), ("a fingertip's side touching (the step also needs where along "
+                                                            "it, which the data set does not keep)", side)):
+        if bool(m.any()):
+            e = err[m]
+            print(f"  {words}, {float(m.double().mean()):.0%} of the steps: median {float(e.median()):.2g} um, "
+                  f"99th percentile {float(e.quantile(0.99)):.3g} um, largest {float(e.max()):.3g} um")
+    test_id = ds.object_names.index(run.data.test_object)
+    print(f"one-step fingertip turn over the data's on the held-out {run.data.test_object}, mean (range over its runs):")
+    for a in range(3):
+        m = (ds.object == test_id) & (ds.axis == a)
+        if not m.any():
+            continue
+        p, q, n, pn = (torch.as_tensor(x[m]) for x in (ds.p_k, ds.q_k, ds.n_k, ds.p_next))
+        sense = torch.as_tensor(ds.sense[m])
+        run_of = torch.as_tensor(ds.sequence[m]) * 2 + (sense > 0)
+        data_turn = rotation_about_axis(p, pn, a) * sense  # in the step's sense
+        pp = torch.empty_like(pn)
+        for s in (-1, 1):
+            ms = sense == s
+            pp[ms] = planner(p[ms].to(dtype), a, s)[0].double()
+        learned_n = planner.normals(p.to(dtype)).double()
+        about_learned, _ = analytical.step_about_normals(p, q, learned_n, a, sense)
+        about_object, _ = analytical.step_about_normals(p, q, n, a, sense)
+        print(f"  {AXES[a]} (data {float(data_turn.mean()):.3f} deg a step; learned normals "
+              f"{float(_angle(learned_n, n).mean()):.1f} deg off): PP bank {_turn_ratios(rotation_about_axis(p, pp, a) * sense, data_turn, run_of)}, "
+              f"rolling step about the learned normals {_turn_ratios(rotation_about_axis(p, about_learned, a) * sense, data_turn, run_of)}, "
+              f"about the object's {_turn_ratios(rotation_about_axis(p, about_object, a) * sense, data_turn, run_of)}")
+    if "sphere" not in ds.object_names:
+        return
+    sphere = ds.object_names.index("sphere")
+    print("balls through the sphere's start grasps (the same fingertips and joints; centres moved along the fingertip "
+          "triangle's normal): the turn of their step over the sphere's, mean (range over the grasps):")
+    r = analytical.options.tip_radius
+    for a in range(3):
+        m = (ds.object == sphere) & (ds.axis == a) & (ds.step == 0) & (ds.sense == 1)
+        if not m.any():
+            continue
+        p, q, n = (torch.as_tensor(x[m]) for x in (ds.p_k, ds.q_k, ds.n_k))
+        depth = ((p - p.mean(1, keepdim=True)) * n).sum(-1).mean(-1)  # (B,) the centre's distance to the tips' plane, about
+        centre = (p - depth[:, None, None] * n).mean(1)  # (B, 3): the sphere's centre from its normals
+        up = torch.linalg.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0], dim=-1)
+        up = up / up.norm(dim=-1, keepdim=True)
+        base = rotation_about_axis(p, analytical.step_about_normals(p, q, n, a, 1)[0], a)
+        cells = []
+        for shift in shifts_mm:
+            o = centre + up * shift * 1e-3
+            ball_n = p - o[:, None]
+            radius = float(ball_n.norm(dim=-1).mean()) - r
+            ball_n = ball_n / ball_n.norm(dim=-1, keepdim=True)
+            t = rotation_about_axis(p, analytical.step_about_normals(p, q, ball_n, a, 1)[0], a) / base
+            cells.append(f"{shift:+d} mm (radius {radius * 1e3:.0f} mm, normals {float(_angle(ball_n, n).mean()):.0f} deg "
+                         f"apart) {float(t.mean()):.3f} ({float(t.min()):.3f}-{float(t.max()):.3f})")
+        print(f"  {AXES[a]} (the sphere's radius {float((p - centre[:, None]).norm(dim=-1).mean() - r) * 1e3:.0f} mm): "
+              + ", ".join(cells))
+
+
 def oracle_normals(run) -> None:
     hand = _hand()
     analytical = AnalyticalPlanner(hand)
@@ -306,6 +396,8 @@ def main() -> int:
                     help="also the stops judged about the object's own contact normals (an oracle)")
     ap.add_argument("--turn", nargs="*", metavar="OBJECT", default=None,
                     help="also the fingertip turn per step, grasp by grasp, of the held-out object and of these training objects")
+    ap.add_argument("--normal-step", action="store_true",
+                    help="also the rolling step about contact normals alone: the data's, the learned, other balls'")
     args = ap.parse_args()
     torch.set_num_threads(1)
     run = load_run(args.run_dir)
@@ -318,6 +410,8 @@ def main() -> int:
             oracle_normals(run)
         if args.turn is not None:
             turns(run, args.turn)
+        if args.normal_step:
+            normal_step(run)
         if args.squeeze:
             squeeze(run)
     return 0

@@ -144,7 +144,7 @@ def _markdown(rows: list[dict], goals: dict) -> str:
                   "The fingertip triangle's turn about the commanded axis per 0.5° step of the object, mean over the "
                   "data (the analytical planner, which knows the object), for the held-out object and the range of "
                   "the training objects (the other three and the extra ones), and the learned planner's one-step prediction on the held-out object. "
-                  "With rolling contacts it depends on the object's curvature where the tips touch it; the learned "
+                  "With rolling contacts it depends on the object's normals where the tips touch it (docs/folds.md, 'What the step needs of the object'); the learned "
                   "planner sees only fingertips, so where the held-out object lies outside the training objects' range "
                   "its fingertips turn the object by the wrong amount, step after step.", "",
                   "| held out | axis | held-out object ° | training objects ° | learned ° | learned / held-out |",

@@ -100,7 +100,7 @@ def write_report_md(report: dict, path: Path) -> None:
                   "The fingertip triangle's turn about the commanded axis per 0.5° step of the object, "
                   "in the data (the analytical planner, which knows the object), mean over samples; the last "
                   "column is the learned planner's one-step prediction on the held-out object. With rolling "
-                  "contacts the ratio depends on the object's curvature where the tips touch it; a planner "
+                  "contacts the ratio depends on the object's normals where the tips touch it; a planner "
                   "that sees only fingertips must infer it from where the fingertips are, so on an unseen "
                   "object it is off by about the spread of the training objects' ratios.", "",
                   "| axis | " + " | ".join(f"{n}{' (held out)' if n == test else ''} °" for n in names)
