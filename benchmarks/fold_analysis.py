@@ -322,8 +322,10 @@ def normal_step(run, samples: int = 3000, shifts_mm=(-20, -10, 10, 20)) -> None:
         if not m.any():
             continue
         p, q, n = (torch.as_tensor(x[m]) for x in (ds.p_k, ds.q_k, ds.n_k))
-        depth = ((p - p.mean(1, keepdim=True)) * n).sum(-1).mean(-1)  # (B,) the centre's distance to the tips' plane, about
-        centre = (p - depth[:, None, None] * n).mean(1)  # (B, 3): the sphere's centre from its normals
+        # the sphere's centre c and the tips' distance rho from it, least squares of p_f = c + rho n_f
+        a_mat = torch.cat([torch.eye(3, dtype=p.dtype).expand(p.shape[0], 3, 3, 3), n[..., None]], -1)  # (B, F, 3, 4)
+        sol = torch.linalg.lstsq(a_mat.reshape(-1, 9, 4), p.reshape(-1, 9, 1)).solution[..., 0]  # (B, 4)
+        centre = sol[:, :3]
         up = torch.linalg.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0], dim=-1)
         up = up / up.norm(dim=-1, keepdim=True)
         base = rotation_about_axis(p, analytical.step_about_normals(p, q, n, a, 1)[0], a)
