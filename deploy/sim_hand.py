@@ -46,6 +46,7 @@ import argparse
 import dataclasses
 import heapq
 import logging
+import signal
 import threading
 import time
 from dataclasses import dataclass
@@ -427,7 +428,8 @@ def make_node(bus: can.BusABC, config: Mapping[str, Any], start_pose_deg: Sequen
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run the simulated hand as its own process (e.g. on ``udp_multicast``) until Ctrl-C."""
+    """Run the simulated hand as its own process (e.g. on ``udp_multicast``) until Ctrl-C (SIGINT), also
+    when started from a background job, which a shell starts with SIGINT ignored."""
     ap = argparse.ArgumentParser(prog=f"python -m {__spec__.name}", description=__doc__.splitlines()[0])
     ap.add_argument("--interface", default="udp_multicast")
     ap.add_argument("--channel", default="239.74.163.2")
@@ -436,6 +438,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--fault-after-s", type=float, default=1.0)
     ap.add_argument("--port", type=int, default=None, help="udp_multicast port (python-can default 43113)")
     args = ap.parse_args(argv)
+    signal.signal(signal.SIGINT, signal.default_int_handler)  # Python leaves an inherited SIG_IGN as it is
     logging.basicConfig(level=logging.INFO)
     opts = {} if args.port is None else {"port": args.port}
     bus = open_bus(BusConfig(interface=args.interface, channel=args.channel, options=opts))

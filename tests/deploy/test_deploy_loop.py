@@ -247,11 +247,17 @@ def test_operator_request_stop(model: HandModel, standin: LoadedPlanner):
 
 def test_ctrl_c_in_the_loop(model: HandModel, standin: LoadedPlanner):
     import _thread
+    import signal
 
     def arm(loop):
         threading.Thread(target=lambda: loop.started.wait(5) and threading.Timer(0.1, _thread.interrupt_main).start()).start()
 
-    run = run_against_sim(model, standin, quick_config(angle_deg=8.0), before_run=arm)
+    # interrupt_main does nothing where SIGINT is ignored, as in a test run started from a background job
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        run = run_against_sim(model, standin, quick_config(angle_deg=8.0), before_run=arm)
+    finally:
+        signal.signal(signal.SIGINT, previous)
     assert run.result.stop_reason == "operator" and run.result.message == "Ctrl-C"
     assert_safe_stop_last(run)
 

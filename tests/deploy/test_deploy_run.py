@@ -174,7 +174,12 @@ def test_hand_in_another_process_over_udp_multicast(standin, model, tmp_path):
         res = DeployLoop(t, standin, model, quick_config()).run()
     finally:
         hand.send_signal(signal.SIGINT)
-        hand.wait(timeout=10)
+        try:
+            hand.wait(timeout=10)
+        except subprocess.TimeoutExpired:  # no process left behind, and what it said
+            hand.kill()
+            out, _ = hand.communicate(timeout=10)
+            pytest.fail(f"the simulated hand did not stop on SIGINT within 10 s: {out[-2000:]}")
     assert res.stop_reason == "completed", res.message
     assert res.planner_steps == 6 and res.hand_info is not None and res.serial.full == "SAH040SIM00001"
 
