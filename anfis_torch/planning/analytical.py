@@ -468,6 +468,11 @@ class AnalyticalPlanner:
             t, _, normal, _ = self._contacts(p, tip_rot, objects)
             return t.clone(), normal.clone()
 
+    def _distal_joints(self, p: Tensor, tip_rot: Tensor) -> Tensor:
+        """(B, F, 3) distal joints, the root of each capsule fingertip, from the fingertip-sphere centres
+        ``p`` (B, F, 3) and the distal-link rotations ``tip_rot`` (B, F, 3, 3)."""
+        return p - torch.matmul(tip_rot, self.hand.chain.tip)[..., 0]
+
     def _contacts(self, p: Tensor, tip_rot: Tensor, objects: Objects) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         """Where the capsule fingertips touch the objects (:func:`~.contact.capsule_contact`).
 
@@ -478,8 +483,7 @@ class AnalyticalPlanner:
             t (B, F) position along the fingertip (1: the sphere end), point (B, F, 3) on the
             object, outward normal (B, F, 3), gap (B, F) between fingertip and object (m).
         """
-        joint = p - torch.matmul(tip_rot, self.hand.chain.tip)[..., 0]  # (B, F, 3) distal joints
-        t, point, normal, dist = capsule_contact(objects, joint, p)
+        t, point, normal, dist = capsule_contact(objects, self._distal_joints(p, tip_rot), p)
         return t, point, normal, dist - self.options.tip_radius
 
     def _contact_terms(self, p: Tensor, tip_rot: Tensor, objects: Objects | None) -> tuple[Tensor, Tensor, Tensor]:
@@ -594,7 +598,7 @@ class AnalyticalPlanner:
                              f"in [{along.min().item():.3g}, {along.max().item():.3g}]")
         with torch.inference_mode():
             _, tip_rot = fk_pose(q, self.hand.chain)
-            joint = p - torch.matmul(tip_rot, self.hand.chain.tip)[..., 0]  # (B, F, 3) distal joints
+            joint = self._distal_joints(p, tip_rot)
             contact = joint + along[..., None] * (p - joint) - self.options.tip_radius * normal
             q_next, p_next, *_ = self._roll(p, q, axis_t, sense_t, tip_rot, along, contact, normal)
         return p_next.clone(), q_next.clone()
