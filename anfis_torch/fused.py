@@ -32,8 +32,9 @@ Centred basis.  Fingertip inputs sit far from the origin (0.05 to 0.11 m), so
 the regressors ``[x, 1]`` are nearly collinear and ``A^T A`` is ill conditioned.
 The rows are formed as ``wbar_r [(x - mid) / half, 1]``, with ``mid`` and
 ``half`` the midpoint and half-width of each input's training range, and the
-sums are mapped back exactly (``A = A' T``, so ``A^T A = T^T A'^T A' T``)
-before the solve: solvers and ridge see the sums of the regressors ``[x, 1]``.
+sums are mapped back exactly (``A = A' T``, so ``A^T A = T^T A'^T A' T``; applied to the
+distinct pair sums, :func:`pair_basis`) before the solve: solvers and ridge see the
+sums of the regressors ``[x, 1]``.
 With well-conditioned rows a float32 model forms each chunk's Gram product in
 float32 (the float64 copy of the design matrix is gone) and accumulates the
 chunks in float64; a float64 model works in float64 throughout.
@@ -72,7 +73,7 @@ from .membership import GaussMF
 from .model import ANFIS
 from .rules import ScatterRules, symmetric_pairs
 
-__all__ = ["supports_fused", "default_chunk_size", "regressor_basis", "gram_index", "GaussScatter", "FusedEpoch"]
+__all__ = ["supports_fused", "default_chunk_size", "regressor_basis", "pair_basis", "gram_index", "GaussScatter", "FusedEpoch"]
 
 _pool_lock = threading.Lock()
 #: (pool, its size, the pid that made it): a forked child has the parent's pool object but
@@ -173,6 +174,27 @@ def regressor_basis(model: ANFIS) -> Tensor:
     eye_r = torch.eye(model.n_rules, dtype=block.dtype, device=block.device)
     k = model.n_consequent_params
     return torch.einsum("rt,spq->srptq", eye_r, block).reshape(s, k, k)
+
+
+def pair_basis(model: ANFIS) -> Tensor:
+    """``L (S, NP, NP)``, ``NP = P (P + 1) / 2 + P``: the pair sums of the centred regressors
+    ``x'`` (``x'_p x'_q`` for ``p <= q``, then ``x'_p y``) times ``L`` are those of the plain
+    regressors ``x = x' B`` (``B`` the block of :func:`regressor_basis`): ``x_p x_q = sum_ab
+    x'_a x'_b B_ap B_bq`` and ``x_p y = sum_a x'_a y B_ap``.  The same linear map as
+    ``T^T (.) T`` on the Gram matrix, applied to the ``U x NP`` distinct sums before the gather
+    instead of the ``RP x RP`` matrix after it (float64)."""
+    block = _rule_basis(model).to(torch.float64)  # (S, P, P): B
+    p = block.shape[-1]
+    first, second, _ = symmetric_pairs(p)  # (NR,): the pairs a <= b, and p <= q
+    ba, bb = block[:, first], block[:, second]  # (S, NR, P): rows B_a., B_b. of each pair
+    # L[(a, b), (p, q)] = B_ap B_bq + B_bp B_aq for a < b, B_ap B_aq for a = b
+    lr = ba[:, :, first] * bb[:, :, second] + bb[:, :, first] * ba[:, :, second]  # (S, NR, NR)
+    lr = torch.where((first == second)[None, :, None], lr / 2, lr)
+    nr = first.numel()
+    out = torch.zeros(block.shape[0], nr + p, nr + p, dtype=torch.float64, device=block.device)
+    out[:, :nr, :nr] = lr
+    out[:, nr:, nr:] = block  # L_y[a, p] = B_ap
+    return out
 
 
 def gram_index(model: ANFIS) -> Tensor:
@@ -356,8 +378,8 @@ class FusedEpoch:
                               torch.empty(s, d, rules.pair_scratch, b, **kw) if rules.pair_scratch else None,
                               torch.empty(s, u, b, **kw)) for b in set(sizes)}
         self._pair_sums32 = None if ref.dtype == torch.float64 else torch.empty(s, u, self.n_reg + p, **kw)
-        self.basis = regressor_basis(model).to(torch.float64)  # (S, RP, RP): T
-        self.basis_t = self.basis.transpose(1, 2).contiguous()  # (S, RP, RP): T^T
+        self.pair_map = pair_basis(model)  # (S, NP, NP): centred pair sums -> plain
+        self.theta_map = _rule_basis(model).to(torch.float64).transpose(1, 2).contiguous()  # (S, P, P): B^T
         self.index = gram_index(model)  # (RP, RP)
 
     def _init_native(self, x: Tensor, y: Tensor) -> None:
@@ -381,8 +403,8 @@ class FusedEpoch:
                                        dtype=ref.dtype) if self.keep else None
         p = m.consequent.n_params
         self.n_reg = p * (p + 1) // 2  # the regressor pairs x'_p x'_q (p <= q); the C code forms them
-        self.basis = regressor_basis(m).to(torch.float64)  # (S, RP, RP): T
-        self.basis_t = self.basis.transpose(1, 2).contiguous()  # (S, RP, RP): T^T
+        self.pair_map = pair_basis(m)  # (S, NP, NP): centred pair sums -> plain
+        self.theta_map = _rule_basis(m).to(torch.float64).transpose(1, 2).contiguous()  # (S, P, P): B^T
         self.index = gram_index(m)  # (RP, RP)
         self.quadratic = None
 
@@ -422,7 +444,7 @@ class FusedEpoch:
         added to ``into`` (default: a new accumulator), which is returned."""
         m = self.model
         s, r, p, k = m.n_systems, m.n_rules, m.consequent.n_params, m.n_consequent_params
-        dev = self.basis.device
+        dev = self.pair_map.device
         pair_sums = torch.zeros(s, m.rules.n_strength_pairs, self.n_reg + p,
                                 dtype=torch.float64, device=dev)  # (S, U, P(P+1)/2 + P)
         if self.quadratic is not None:
@@ -442,15 +464,15 @@ class FusedEpoch:
                 pair_sums.add_(torch.bmm(pairs, self.reg_pairs[i], out=self._pair_sums32))
         if self.keep:
             self._kept_versions = [p._version for p in m.premise_parameters()]
+        # back to the plain regressors [x, 1] on the distinct sums: one (S, U, NP) x (S, NP, NP) product
+        # (the map T^T (.) T of the Gram matrix, before the gather instead of after it: 0.2 of its
+        # arithmetic, one call instead of three)
+        pair_sums = torch.bmm(pair_sums, self.pair_map)  # (S, U, NP)
         # (index_select: a plain gather, several times faster than advanced indexing here)
         ata = pair_sums[:, :, :self.n_reg].reshape(s, -1).index_select(1, self.index.flatten()).view(s, k, k)
-        # A'^T y: sum_b wbar_r x'_p y = sum over r' of the pair sums of (r, r') (sum_r' wbar_r' = 1)
+        # A^T y: sum_b wbar_r x_p y = sum over r' of the pair sums of (r, r') (sum_r' wbar_r' = 1)
         aty = pair_sums[:, :, self.n_reg:].index_select(1, m.rules.pair_index.flatten()).view(s, r, r, p).sum(2)
-        # (S, RP, RP) and (S, R, P), in the centred basis; back to the plain basis, T^T (.) T, as two
-        # (S, RP, RP) products with the dense T (its zero blocks add exact zeros: the sums are those
-        # of the block by block form, to rounding; a few large products beat 3 R small ones per call)
-        ata = torch.bmm(torch.bmm(self.basis_t, ata), self.basis)
-        aty = torch.bmm(self.basis_t, aty.reshape(s, k, 1)).view(s, k)  # (S, RP)
+        aty = aty.reshape(s, k)  # (S, RP)
         gram = GramAccumulator(s, k, device=dev) if into is None else into
         gram.add_sums(ata, aty, self.yty, self.n)
         return gram
@@ -471,8 +493,8 @@ class FusedEpoch:
         sse = torch.zeros(s, dtype=torch.float64, device=ref.device)
         sums = torch.zeros(s, d, mm, k, dtype=ref.dtype, device=ref.device)
         # consequents in the centred basis: f_r = theta_r . [x, 1] = theta'_r . [x', 1]
-        theta_c = (self.basis @ ref.detach().reshape(s, -1, 1).to(torch.float64))  # (S, RP, 1)
-        theta_c = theta_c.reshape(ref.shape).to(ref.dtype)  # (S, R, P)
+        theta_c = torch.bmm(ref.detach().to(torch.float64), self.theta_map)  # (S, R, P): theta_r B^T
+        theta_c = theta_c.to(ref.dtype)
         if self.native is not None:
             sums64 = torch.zeros(s, d, mm, k, dtype=torch.float64)
             theta_c = theta_c.contiguous()
