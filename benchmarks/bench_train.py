@@ -15,11 +15,13 @@ thread and with all cores.  Printed beside them:
   it from the cache (another fresh process);
 * the autograd path (``kernel=False``, the code before the training kernel) at
   one thread, for the before/after ratio;
-* what bounds batched / loop: each one-thread row split into the kernel's work per system
-  and epoch and the per-fit, per-epoch overhead, and the ratio with the kernel at the matmul
-  limit, for the full Gram product and for the distinct pair sums the kernels form instead
-  (27 x 14 per sample: every elementwise pass free), and the kernel time the 8x goal needs
-  (:func:`ratio_bound`; the matmul rate there is the faster of the start's and the end's);
+* what bounds batched / loop, measured: each native row's time split into the C passes (the
+  kernel: the seconds inside its calls, clocked in the same runs) and the rest (the solve,
+  the premise step, the gathers, Python), for the batched bank and for the loop, and from
+  those the ratio with the kernel free, with the kernel at the pair sums' floor (27 x 14 per
+  sample at the matmul rate: every elementwise pass free) and what the 8x goal needs of the
+  rest and of the kernel (:func:`measured_bound`; the matmul rate there is the faster of the
+  start's and the end's);
 * CPU seconds beside wall seconds: the machine may be shared, and a process
   that is descheduled loses wall time, not CPU time.
 
@@ -86,17 +88,51 @@ def _sync(device) -> None:
         torch.cuda.synchronize(device)
 
 
-def timed(fn, repeats, device="cpu"):
-    """Best wall and CPU seconds over ``repeats`` calls, and the last result (GPU work waited for)."""
-    walls, cpus = [], []
+class kernel_clock:
+    """Seconds spent inside the native kernel's calls (``anfis_torch.fused._native_call``, pass 1
+    and pass 2) while the block runs: ``seconds`` since the last :meth:`reset`."""
+
+    def __init__(self) -> None:
+        self.seconds = 0.0
+
+    def reset(self) -> None:
+        self.seconds = 0.0
+
+    def __enter__(self):
+        import anfis_torch.fused as fused
+
+        self._fused, self._orig = fused, fused._native_call
+
+        def clocked(*args, **kwargs):
+            t = time.perf_counter()
+            try:
+                return self._orig(*args, **kwargs)
+            finally:
+                self.seconds += time.perf_counter() - t
+
+        fused._native_call = clocked
+        return self
+
+    def __exit__(self, *exc):
+        self._fused._native_call = self._orig
+
+
+def timed(fn, repeats, device="cpu", clock: "kernel_clock | None" = None):
+    """Best wall and CPU seconds over ``repeats`` calls, the last result (GPU work waited for),
+    and the kernel seconds (``clock``) of the call with the best wall time (``nan`` without)."""
+    walls, cpus, kernel = [], [], []
     for _ in range(repeats):
+        if clock is not None:
+            clock.reset()
         _sync(device)
         w, c = time.perf_counter(), time.process_time()
         res = fn()
         _sync(device)
         walls.append(time.perf_counter() - w)
         cpus.append(time.process_time() - c)
-    return min(walls), min(cpus), res
+        kernel.append(clock.seconds if clock is not None else float("nan"))
+    best = min(range(repeats), key=walls.__getitem__)
+    return walls[best], min(cpus), res, kernel[best]
 
 
 def matmul_rate(repeats: int = 7, dtype: torch.dtype = torch.float32, device: str = "cpu", b: int = 1024) -> float:
@@ -123,38 +159,43 @@ def matmul_rate(repeats: int = 7, dtype: torch.dtype = torch.float32, device: st
     return flops / best / 1e9
 
 
-def ratio_bound(rows, limits, floors, goal: float = 8.0) -> str:
-    """What bounds batched / loop: each row's time split into the kernel's work per system and epoch
-    ``k`` and the per-fit, per-epoch overhead ``o`` (the solve, the premise step, Python: paid once
-    per epoch by the batched bank, once per system and epoch by the loop, taken as equal), the
-    ratio the row could reach with ``k`` at the matmul limit of its dtype (the full Gram product,
-    ``limits``), and with ``k`` at the kernels' own floor (``floors``: the distinct pair sums they
-    form instead, ``2 N U (P (P + 1) / 2 + P)`` per system and epoch at the same matmul rate, every
-    elementwise pass free), and the ``k`` the ``goal`` ratio needs at this ``o``.
+def measured_bound(rows, floors, goal: float = 8.0) -> str:
+    """What bounds batched / loop, from the measured split of each native row: ``rows`` of
+    ``(dtype, batched s, its kernel s, loop s, its kernel s)``, the kernel being the seconds inside
+    the C passes; ``floors``: per dtype, the seconds of the 30 epochs' distinct pair sums at the
+    matmul rate (the kernels' arithmetic floor, every elementwise pass free).
 
-    ``loop = S E (k + o)`` and ``batched = S E k + E o`` give ``o = (loop - batched) / (E (S - 1))``
-    and ``k = batched / (S E) - o / S``; with ``k_lim = limit / (S E)`` the ratio is at most
-    ``(k_lim + o) / (k_lim + o / S)``: a faster kernel speeds the loop's systems up too.  The goal
-    needs ``k <= o (S - goal) / (S (goal - 1))``.
+    With ``K`` the kernel's seconds and ``O`` the rest (the solve, the premise step, the gathers,
+    Python), ``batched = K_b + O_b`` and ``loop = K_l + O_l``; the loop's kernel does the same
+    arithmetic, ``K_l = c K_b`` (``c`` measured: the single systems' data stay in the caches).  A
+    faster kernel speeds both up, so the ratio ``(c K_b + O_l) / (K_b + O_b)`` is at most
+    ``O_l / O_b`` with the kernel free; the goal needs ``O_b <= O_l / goal`` even then, and at
+    today's rest ``K_b <= (O_l - goal O_b) / (goal - c)`` (none where that is negative).  The
+    batched rest cannot fall below one single fit's, ``O_l / S`` (the same Python, once): with
+    ``O_b`` there the ratio is at most ``(c K_b + O_l) / (K_b + O_l / S)`` at today's kernel, and the
+    goal needs ``K_b <= (O_l - goal O_l / S) / (goal - c)``, printed beside the floor.
     """
-    out = ["batched / loop on 1 thread, what bounds it (k: kernel per system and epoch, o: overhead per fit and "
-           "epoch; at most: the ratio with k at the one-thread matmul limit of the dtype, for the full Gram product "
-           "and for the pair sums the kernels form)"]
-    def best(k_min: float, o: float) -> float:  # the ratio with the kernel at k_min
-        return (k_min + o) / (k_min + o / S)
-
-    for _, dtype, on, tb, tl in rows:
-        o = (tl - tb) / (EPOCHS * (S - 1))
-        k = tb / (S * EPOCHS) - o / S
-        k_lim = limits[dtype] / (S * EPOCHS)
-        k_floor = floors[dtype] / (S * EPOCHS)
-        k_goal = o * (S - goal) / (S * (goal - 1))
+    out = [f"batched / loop on 1 thread, measured (K: the kernel's seconds, inside the C passes; O: the rest, "
+           f"the solve, the premise step, the gathers, Python; {EPOCHS} epochs, {S} systems)"]
+    for dtype, tb, kb, tl, kl in rows:
+        ob, ol = tb - kb, tl - kl
+        c = kl / kb
+        free = ol / ob
+        f = floors[dtype]
+        at_floor = (c * f + ol) / (f + ob)
+        k_goal = (ol - goal * ob) / (goal - c)
         name = str(dtype).replace("torch.", "")
-        out.append(f"  {name:<8}{'native' if on else 'torch':<7} "
-                   f"k {k * 1e3:.3f} ms, o {o * 1e3:.3f} ms, k at the limit {k_lim * 1e3:.3f} ms: "
-                   f"ratio {tl / tb:.1f}x now, at most {best(k_lim, o):.1f}x; "
-                   f"k at the pair sums' floor {k_floor * 1e3:.3f} ms: at most "
-                   f"{best(k_floor, o):.1f}x; {goal:g}x needs k <= {k_goal * 1e3:.3f} ms")
+        need = (f"K_b <= {k_goal:.3f} s at today's O" if k_goal > 0 else
+                f"no kernel speed at today's O (O_b would have to fall to {ol / goal:.3f} s even with K free)")
+        o1 = ol / S  # one single fit's rest: the least the batched bank's can be
+        k_goal1 = (ol - goal * o1) / (goal - c)
+        out.append(f"  {name:<8}batched {tb:.3f} s = K {kb:.3f} + O {ob:.3f} ({ob / EPOCHS * 1e3:.2f} ms an epoch); "
+                   f"loop {tl:.3f} s = K {kl:.3f} (c {c:.2f}) + O {ol:.3f} ({ol / (S * EPOCHS) * 1e3:.2f} ms a fit "
+                   f"and epoch): ratio {tl / tb:.1f}x now, at most {free:.1f}x with K free, {at_floor:.1f}x with K "
+                   f"at the pair sums' floor ({f:.3f} s); {goal:g}x needs {need}")
+        out.append(f"  {'':<8}with O_b cut to one single fit's ({o1:.3f} s): at most {(c * kb + ol) / (kb + o1):.1f}x "
+                   f"at today's K; {goal:g}x then needs K_b <= {k_goal1:.3f} s, {k_goal1 / f:.2f}x the pair sums' "
+                   f"floor (every elementwise pass free)")
     return "\n".join(out)
 
 
@@ -304,10 +345,10 @@ def main() -> None:
     for threads, dtype in [(t, d) for t in dict.fromkeys(args.threads) for d in (torch.float32, torch.float64)]:
         x, y = workload(dtype, dev)
         for on in kernels:
-            with kernel_switch(on):
+            with kernel_switch(on), kernel_clock() as clock:
                 batched(x, y, dtype, threads)  # warm-up
-                tb, cb, hb = timed(lambda: batched(x, y, dtype, threads), args.repeats, dev)
-                tl, cl, hl = timed(lambda: looped(x, y, dtype, threads), args.repeats, dev)
+                tb, cb, hb, kb = timed(lambda: batched(x, y, dtype, threads), args.repeats, dev, clock)
+                tl, cl, hl, kl = timed(lambda: looped(x, y, dtype, threads), args.repeats, dev, clock)
             rmse[dtype, on] = hb.train_rmse
             loop_rmse = torch.stack([h.train_rmse[:, 0] for h in hl], 1)
             diff = float((hb.train_rmse - loop_rmse).abs().max())
@@ -315,9 +356,9 @@ def main() -> None:
             load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
             print(f"{threads:<8}{name:<9}{'native' if on else 'torch':<8}{tb:>10.3f}{cb:>8.3f}{tb / limit:>8.1f}x"
                   f"{tl:>8.3f}{cl:>9.3f}{tl / tb:>7.1f}x{diff:>13.2e}{load:>6.1f}", flush=True)
-            rows.append((threads, dtype, on, tb, tl))
+            rows.append((threads, dtype, on, tb, kb, tl, kl))
     if torch.device(dev).type == "cpu":
-        one = [r for r in rows if r[0] == 1]  # the limits are one thread's
+        one = [r[1:2] + r[3:] for r in rows if r[0] == 1 and r[2]]  # one thread's native rows
         if one:
             # the machine's speed drifts by up to 1.5x over minutes here: the bound takes the faster of
             # the rates measured before and after the rows (a bound, not a typical figure)
@@ -325,8 +366,10 @@ def main() -> None:
             rate64 = max(rate64_start, matmul_rate(dtype=torch.float64))
             print(f"matmul rate for the bound, 1 thread: float32 {rate32:.0f} GFLOP/s (the faster of the start and "
                   f"now), float64 {rate64:.0f} GFLOP/s")
-            print(ratio_bound(one, {torch.float32: gflop / rate32, torch.float64: gflop / rate64},
-                              {torch.float32: pair_gflop / rate32, torch.float64: pair_gflop / rate64}))
+            print(measured_bound(one, {torch.float32: pair_gflop / rate32, torch.float64: pair_gflop / rate64}))
+        else:
+            print("batched / loop: no split measured (it clocks the native kernel's calls; the native kernel did "
+                  "not load, or no one-thread row ran)")
     on = kernels[0]
     drift = float((rmse[torch.float32, on].double() - rmse[torch.float64, on]).abs().max())
     print(f"float32 against float64 training RMSE ({'native' if on else 'torch'} kernel), all epochs and systems: "
@@ -339,8 +382,8 @@ def main() -> None:
     print(f"\nbefore the training kernel (autograd, kernel=False), batched, {where}:")
     for dtype in (torch.float32, torch.float64):
         x, y = workload(dtype, dev)
-        ta, ca, ha = timed(lambda: batched(x, y, dtype, 1, kernel=False), args.repeats, dev)
-        tk, ck, hk = timed(lambda: batched(x, y, dtype, 1), args.repeats, dev)
+        ta, ca, ha, _ = timed(lambda: batched(x, y, dtype, 1, kernel=False), args.repeats, dev)
+        tk, ck, hk, _ = timed(lambda: batched(x, y, dtype, 1), args.repeats, dev)
         diff = float((ha.train_rmse - hk.train_rmse).abs().max())
         print(f"  {str(dtype).replace('torch.', ''):<8} autograd {ta:.3f} s (cpu {ca:.3f}), default kernel {tk:.3f} s "
               f"(cpu {ck:.3f}): {ta / tk:.1f}x faster; max |dRMSE| {diff:.2e}", flush=True)
