@@ -150,6 +150,8 @@ static inline double anfis_log(double x) {
 #define TSFX f32
 #define EXP expf
 #define LOG logf
+#define FUSED_GRAM 1
+#define FUSED_KEPT 1
 #include "native_epoch.inc"
 
 #define REAL double
@@ -158,6 +160,8 @@ static inline double anfis_log(double x) {
 #define TSFX f64
 #define EXP anfis_exp
 #define LOG anfis_log
+#define FUSED_GRAM 0 /* float64's fused pass-1 loop of two inlined exponentials stayed scalar: 1.5x slower */
+#define FUSED_KEPT 1
 #include "native_epoch.inc"
 
 /* the interface version native.py checks (bump when a signature changes) */

@@ -129,6 +129,101 @@ static void F(grades)(int D, int M, const REAL *ia, const REAL *cia, const REAL 
     }
 }
 
+#if FUSED_GRAM
+/* Two MFs per input (M = 2, the paper's banks), pass 1: grades of one block as F(grades) and each
+ * input's pairs nu_m nu_m' as anfis_gram forms them, the same operations in the same order (the
+ * same bits), in one loop per input instead of a dozen: the block's rows t, t2, z and the shift
+ * are not written and read back.  Out: lt, mu (D*2, BT) (what pass 2 keeps), nu (D*2, BT) and
+ * pn (D*3, BT), the pairs (0,0), (0,1), (1,1). */
+static void F(grades2_gram)(int D, const REAL *ia, const REAL *cia, const REAL *bb, const REAL *xb,
+                            REAL *lt, REAL *mu, REAL *nu, REAL *pn) {
+    const REAL floor_t2 = (REAL)1e-30;
+    for (int d = 0; d < D; d++) {
+        const REAL *xd = xb + d * BT;
+        const int k0 = 2 * d, k1 = k0 + 1;
+        const REAL ia0 = ia[k0], c0 = cia[k0], b0 = bb[k0], ia1 = ia[k1], c1 = cia[k1], b1 = bb[k1];
+        REAL *l0 = lt + k0 * BT, *l1 = lt + k1 * BT, *u0 = mu + k0 * BT,
+             *u1 = mu + k1 * BT, *n0 = nu + k0 * BT, *n1 = nu + k1 * BT;
+        REAL *p00 = pn + 3 * d * BT, *p01 = p00 + BT, *p11 = p01 + BT;
+        /* the rows do not overlap: without ivdep gcc wanted more run-time alias checks than it makes
+         * (ten streams) and left the loop scalar */
+#pragma GCC ivdep
+        for (int b = 0; b < BT; b++) { /* the logs first: each vector call clobbers the registers */
+            REAL t0 = xd[b] * ia0 - c0, t1 = xd[b] * ia1 - c1;
+            REAL q0 = F(floor_t2)(t0 * t0, floor_t2), q1 = F(floor_t2)(t1 * t1, floor_t2);
+            l0[b] = LOG(q0);
+            l1[b] = LOG(q1);
+        }
+#pragma GCC ivdep
+        for (int b = 0; b < BT; b++) {
+            REAL z0 = l0[b] * b0, z1 = l1[b] * b1;
+            REAL sh = z1 < z0 ? z1 : z0;
+            REAL v = sh - (REAL)60;
+            sh = v > 0 ? v : (REAL)0;
+            u0[b] = EXP(z0 - sh);
+            u1[b] = EXP(z1 - sh);
+        }
+        /* the divisions in a loop of their own (beside the calls they waited for the exponentials) */
+#pragma GCC ivdep
+        for (int b = 0; b < BT; b++) {
+            REAL m0 = (REAL)1 / (u0[b] + (REAL)1), m1 = (REAL)1 / (u1[b] + (REAL)1);
+            REAL tot = m0 + m1;
+            REAL v0 = m0 / tot, v1 = m1 / tot;
+            u0[b] = m0;
+            u1[b] = m1;
+            n0[b] = v0;
+            n1[b] = v1;
+            p00[b] = v0 * v0;
+            p01[b] = v0 * v1;
+            p11[b] = v1 * v1;
+        }
+    }
+}
+
+#endif
+
+#if FUSED_KEPT
+/* M = 2, pass 2 with pass 1's log t2 and mu kept (lt, mu (D*2, BT), read): nu (D*2, BT) and the
+ * gradient pieces (D*2*3, BT) as F(grades) forms them (the same bits), one loop per input. */
+static void F(grades2_kept)(int D, const REAL *ia, const REAL *cia, int mask_floor, const REAL *xb,
+                            const REAL *lt, const REAL *mu, REAL *nu, REAL *pieces) {
+    const REAL floor_t2 = (REAL)1e-30;
+    const UINT masked = mask_floor ? 1 : 0;
+    for (int d = 0; d < D; d++) {
+        const REAL *xd = xb + d * BT;
+        const int k0 = 2 * d, k1 = k0 + 1;
+        const REAL ia0 = ia[k0], c0 = cia[k0], ia1 = ia[k1], c1 = cia[k1];
+        const REAL *l0 = lt + k0 * BT, *l1 = lt + k1 * BT, *u0 = mu + k0 * BT,
+                   *u1 = mu + k1 * BT;
+        REAL *n0 = nu + k0 * BT, *n1 = nu + k1 * BT;
+        REAL *a0 = pieces + 3 * k0 * BT, *a1 = a0 + BT, *a2 = a1 + BT;
+        REAL *b0 = pieces + 3 * k1 * BT, *b1 = b0 + BT, *b2 = b1 + BT;
+#pragma GCC ivdep
+        for (int b = 0; b < BT; b++) {
+            REAL t0 = xd[b] * ia0 - c0, t1 = xd[b] * ia1 - c1;
+            REAL q0 = F(floor_t2)(t0 * t0, floor_t2), q1 = F(floor_t2)(t1 * t1, floor_t2);
+            REAL m0 = u0[b], m1 = u1[b];
+            REAL tot = m0 + m1;
+            n0[b] = m0 / tot;
+            n1[b] = m1 / tot;
+            REAL s0 = (REAL)1 - m0, s1 = (REAL)1 - m1;
+            REAL i0 = t0 / q0 * s0, i1 = t1 / q1 * s1;
+            a0[b] = s0;
+            a1[b] = l0[b] * s0;
+            b0[b] = s1;
+            b1[b] = l1[b] * s1;
+            UINT z0 = (UINT)(t0 * t0 < floor_t2) & masked, z1 = (UINT)(t1 * t1 < floor_t2) & masked, w0, w1;
+            memcpy(&w0, &i0, sizeof i0);
+            memcpy(&w1, &i1, sizeof i1);
+            w0 &= z0 - 1;
+            w1 &= z1 - 1;
+            memcpy(&a2[b], &w0, sizeof w0);
+            memcpy(&b2[b], &w1, sizeof w1);
+        }
+    }
+}
+#endif
+
 /* Products over the inputs of one row of each input's Q factors, fac (D*Q, BT) -> out
  * (Q^D, BT), MATLAB order (the last input fastest), multiplied left to right as
  * GridRules._chain; buf0 and buf1 hold Q^(D-1) rows each. */
@@ -319,9 +414,14 @@ int F(anfis_gram)(int S, int D, int M, int P, long N, const REAL *x, const REAL 
             /* with keep: log t2 and mu written straight into the block's kept rows */
             REAL *kb = keep ? keep + ((long)s * nblocks + n0 / BT) * 2 * DM * BT : NULL;
             REAL *ltb = kb ? kb : lt, *mub = kb ? kb + DM * BT : mu;
+#if FUSED_GRAM
+            if (M == 2)
+                F(grades2_gram)(D, ia, cia, bb, xb, ltb, mub, nu, pn);
+            else
+#endif
             F(grades)(D, M, ia, cia, bb, mask_floor, xb, t, t2, ltb, z, sh, mub, nu, NULL, NULL);
             /* each input's pairs nu_m nu_m' (m <= m'), column by column, as GridRules.strength_pairs */
-            for (int d = 0; d < D; d++) {
+            for (int d = 0; d < D && !(FUSED_GRAM && M == 2); d++) {
                 int k = 0;
                 for (int m = 0; m < M; m++)
                     for (int i = 0; i <= m; i++, k++) {
@@ -401,6 +501,11 @@ ANFIS_O3 int F(anfis_backward)(int S, int D, int M, int P, long N, const REAL *x
             F(load_block)(D, N, n0, nb, xs, ys, xb, yb);
             const REAL *kb = kept ? kept + ((long)s * nblocks + n0 / BT) * 2 * DM * BT : NULL;
             REAL *ltb = kb ? (REAL *)kb : lt, *mub = kb ? (REAL *)kb + DM * BT : mu; /* read only when kept */
+#if FUSED_KEPT
+            if (M == 2 && kb)
+                F(grades2_kept)(D, ia, cia, mask_floor, xb, ltb, mub, nu, pieces);
+            else
+#endif
             F(grades)(D, M, ia, cia, bb, mask_floor, xb, t, t2, ltb, z, sh, mub, nu, pieces, kb);
             F(chain)(D, M, nu, buf0, buf1, wbar);
             F(regressors)(D, P, xb, mid + (long)s * D, half + (long)s * D, xr);
@@ -454,3 +559,5 @@ ANFIS_O3 int F(anfis_backward)(int S, int D, int M, int P, long N, const REAL *x
 #undef TSFX
 #undef EXP
 #undef LOG
+#undef FUSED_GRAM
+#undef FUSED_KEPT
