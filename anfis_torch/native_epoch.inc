@@ -224,6 +224,48 @@ static void F(grades2_kept)(int D, const REAL *ia, const REAL *cia, int mask_flo
 }
 #endif
 
+#if FUSED_KEPT
+/* Pass 2's rest for three inputs of two MFs each and order 1 (D = 3, M = 2, P = 4: every bank of
+ * the paper), one block, in one loop over the samples: the strengths wbar_r (the products of
+ * F(chain), left to right), f_r = theta_r . [x', 1] and wbar_r f_r (as the rule loop: theta_r0 x'_0
+ * first, then + theta_rp x'_p), yhat (the rules in order), e2 = 2 (yhat - y) times mask (1, or 0
+ * past the block's end: the products with it are those of the zeroed row, to the bit, in the sums
+ * the callers form) and ee[k] = (g_k - nu_k yhat) e2 with g_k the sum of wbar_r f_r over the rules
+ * holding MF k (from 0, the rules in order): the same operations in the same order as the loops
+ * of anfis_backward, without their rows of wbar, wf, yhat and g.  In: xb (3, BT), yb, nu (6, BT),
+ * mask (BT,), th (8, 4); out: e2 (BT,), ee (6, BT). */
+static void F(pass2_d3m2)(const REAL *xb, const REAL *yb, const REAL *mid, const REAL *half, const REAL *th,
+                          const REAL *nu, const REAL *mask, REAL *e2, REAL *ee) {
+    const REAL *x0 = xb, *x1 = xb + BT, *x2 = xb + 2 * BT;
+    const REAL *n00 = nu, *n01 = nu + BT, *n10 = nu + 2 * BT, *n11 = nu + 3 * BT, *n20 = nu + 4 * BT,
+               *n21 = nu + 5 * BT;
+    REAL *g00 = ee, *g01 = ee + BT, *g10 = ee + 2 * BT, *g11 = ee + 3 * BT, *g20 = ee + 4 * BT, *g21 = ee + 5 * BT;
+    const REAL m0 = mid[0], m1 = mid[1], m2 = mid[2], h0 = half[0], h1 = half[1], h2 = half[2];
+    REAL t[32];
+    for (int i = 0; i < 32; i++) t[i] = th[i];
+#define P2_RULE(r, w) (((((t[4 * (r)] * a0) + t[4 * (r) + 1] * a1) + t[4 * (r) + 2] * a2) + t[4 * (r) + 3] * (REAL)1) * (w))
+#pragma GCC ivdep
+    for (int b = 0; b < BT; b++) {
+        REAL a0 = (x0[b] - m0) / h0, a1 = (x1[b] - m1) / h1, a2 = (x2[b] - m2) / h2;
+        REAL u00 = n00[b], u01 = n01[b], u10 = n10[b], u11 = n11[b], u20 = n20[b], u21 = n21[b];
+        REAL p00 = u00 * u10, p01 = u00 * u11, p10 = u01 * u10, p11 = u01 * u11;
+        REAL f0 = P2_RULE(0, p00 * u20), f1 = P2_RULE(1, p00 * u21), f2 = P2_RULE(2, p01 * u20),
+             f3 = P2_RULE(3, p01 * u21), f4 = P2_RULE(4, p10 * u20), f5 = P2_RULE(5, p10 * u21),
+             f6 = P2_RULE(6, p11 * u20), f7 = P2_RULE(7, p11 * u21);
+        REAL yh = ((((((f0 + f1) + f2) + f3) + f4) + f5) + f6) + f7;
+        REAL e = ((yh - yb[b]) * (REAL)2) * mask[b];
+        e2[b] = e;
+        g00[b] = ((((((REAL)0 + f0) + f1) + f2) + f3) - u00 * yh) * e;
+        g01[b] = ((((((REAL)0 + f4) + f5) + f6) + f7) - u01 * yh) * e;
+        g10[b] = ((((((REAL)0 + f0) + f1) + f4) + f5) - u10 * yh) * e;
+        g11[b] = ((((((REAL)0 + f2) + f3) + f6) + f7) - u11 * yh) * e;
+        g20[b] = ((((((REAL)0 + f0) + f2) + f4) + f6) - u20 * yh) * e;
+        g21[b] = ((((((REAL)0 + f1) + f3) + f5) + f7) - u21 * yh) * e;
+    }
+#undef P2_RULE
+}
+#endif
+
 /* Products over the inputs of one row of each input's Q factors, fac (D*Q, BT) -> out
  * (Q^D, BT), MATLAB order (the last input fastest), multiplied left to right as
  * GridRules._chain; buf0 and buf1 hold Q^(D-1) rows each. */
@@ -507,6 +549,19 @@ ANFIS_O3 int F(anfis_backward)(int S, int D, int M, int P, long N, const REAL *x
             else
 #endif
             F(grades)(D, M, ia, cia, bb, mask_floor, xb, t, t2, ltb, z, sh, mub, nu, pieces, kb);
+#if FUSED_KEPT
+            if (D == 3 && M == 2 && P == 4) {
+                REAL *mask = yhat, *ek = gs; /* the rows of yhat and g, spare here */
+                for (int b = 0; b < BT; b++) mask[b] = (REAL)1;
+                for (int b = nb; b < BT; b++) mask[b] = (REAL)0;
+                F(pass2_d3m2)(xb, yb, mid + (long)s * D, half + (long)s * D, th, nu, mask, e2, ek);
+                F(dot_block)(e2, e2, sse_lanes);
+                for (int k = 0; k < DM; k++)
+                    for (int j = 0; j < 3; j++)
+                        F(dot_block)(pieces + (3 * k + j) * BT, ek + k * BT, lanes + (3 * k + j) * VW);
+                continue;
+            }
+#endif
             F(chain)(D, M, nu, buf0, buf1, wbar);
             F(regressors)(D, P, xb, mid + (long)s * D, half + (long)s * D, xr);
             for (long r = 0; r < R; r++) { /* wf = wbar_r f_r, f_r = theta_r . [x', 1] */
