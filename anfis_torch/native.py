@@ -8,8 +8,8 @@ full grid with the same number of MFs on every input, product T-norm, order 0 or
 or float64 on the CPU (:func:`supports_native`).  Everything else stays on the torch kernel.
 
 Build.  The first use in a process compiles the source with the system C compiler (``$CC``,
-else ``cc``, else ``gcc``; flags :data:`FLAGS`; float64 ``exp``/``log`` of its own, inlined and
-vectorised; float32 from glibc's libmvec where it links, else plain libm) into
+else ``cc``, else ``gcc``; flags :data:`FLAGS`; ``exp``/``log`` of its own in both types, inlined
+and vectorised, linked against nothing but libm) into
 ``$ANFIS_CACHE`` (default ``$XDG_CACHE_HOME/anfis_torch/native``, i.e.
 ``~/.cache/anfis_torch/native``) under a name hashed from the sources, the flags, the
 compiler's version and the CPU's flags; later processes load that file (milliseconds).  The
@@ -54,10 +54,10 @@ SOURCES = ("native_epoch.c", "native_epoch.inc")
 #: compiler flags; no -ffast-math: inf and nan keep their IEEE meaning (an input far from every
 #: MF overflows e^z to inf, which must give a zero grade)
 FLAGS = ["-O2", "-ftree-vectorize", "-fvect-cost-model=dynamic", "-march=native", "-mprefer-vector-width=512", "-ffp-contract=off", "-fno-math-errno", "-fPIC", "-shared", "-std=c11"]
-#: glibc's vector expf/logf (libmvec, float32), tried first
-MVEC = (["-DANFIS_MVEC", "-fopenmp-simd"], ["-lmvec", "-lm"])
+#: what the library links against (its exp and log are its own)
+LIBS = ["-lm"]
 #: the interface version the source reports (``anfis_native_version``)
-VERSION = 5
+VERSION = 6
 _OFF = ("0", "false", "off", "no")
 
 
@@ -66,15 +66,13 @@ class NativeLibrary:
     """A loaded kernel library.
 
     Attributes: ``lib`` (the ``ctypes.CDLL``), ``path`` (the cached ``.so``), ``seconds`` (time
-    to build or load it in this process), ``built`` (whether this process compiled it),
-    ``variant`` (``"libmvec"`` or ``"libm"``: where ``exp``/``log`` come from).
+    to build or load it in this process), ``built`` (whether this process compiled it).
     """
 
     lib: ctypes.CDLL
     path: Path
     seconds: float
     built: bool
-    variant: str
 
     def block(self, dtype: torch.dtype) -> int:
         """Samples per block of the C code in ``dtype`` (the layout of what pass 1 keeps for pass 2)."""
@@ -207,49 +205,40 @@ def _build_or_load(cc: Optional[str]) -> NativeLibrary:
     except OSError as e:
         raise _Unavailable(f"C source missing: {e}") from None
     digest = hashlib.sha256()
-    for part in texts + [" ".join(FLAGS + MVEC[0] + MVEC[1]).encode(), ver.stdout.encode(), _cpu_flags().encode()]:
+    for part in texts + [" ".join(FLAGS + LIBS).encode(), ver.stdout.encode(), _cpu_flags().encode()]:
         digest.update(part)
         digest.update(b"\0")
     name = f"anfis_epoch_v{VERSION}_{digest.hexdigest()[:20]}"
     folder = cache_dir()
-    # one marker file per name records the variant that built (libmvec or libm)
-    for variant in ("libmvec", "libm"):
-        path = folder / f"{name}_{variant}.so"
-        if path.exists():
-            try:
-                return NativeLibrary(_open(path), path, time.perf_counter() - t0, False, variant)
-            except OSError as e:
-                log.info("anfis_torch: cached native kernel %s did not load (%s); rebuilding", path, e)
-                break
+    path = folder / f"{name}.so"
+    if path.exists():
+        try:
+            return NativeLibrary(_open(path), path, time.perf_counter() - t0, False)
+        except OSError as e:
+            log.info("anfis_torch: cached native kernel %s did not load (%s); rebuilding", path, e)
     try:
         folder.mkdir(parents=True, exist_ok=True)
     except OSError as e:
         raise _Unavailable(f"cache folder {folder} not writable: {e}") from None
-    errors = []
-    for variant, (cflags, libs) in (("libmvec", MVEC), ("libm", ([], ["-lm"]))):
-        path = folder / f"{name}_{variant}.so"
-        fd, tmp = tempfile.mkstemp(prefix=f".{name}.", suffix=".so.tmp", dir=folder)
-        os.close(fd)
+    fd, tmp = tempfile.mkstemp(prefix=f".{name}.", suffix=".so.tmp", dir=folder)
+    os.close(fd)
+    try:
+        cmd = [cc, *FLAGS, str(src / SOURCES[0]), "-o", tmp, *LIBS]
         try:
-            cmd = [cc, *FLAGS, *cflags, str(src / SOURCES[0]), "-o", tmp, *libs]
-            try:
-                res = _run(cmd)
-            except (OSError, subprocess.SubprocessError) as e:
-                errors.append(f"{variant}: {e}")
-                continue
-            if res.returncode != 0:
-                last = (res.stderr.strip().splitlines() or [f"exit status {res.returncode}"])[-1]
-                errors.append(f"{variant}: {last}")
-                continue
-            os.replace(tmp, path)  # atomic: a reader sees the old file or the whole new one
-            try:
-                return NativeLibrary(_open(path), path, time.perf_counter() - t0, True, variant)
-            except OSError as e:
-                errors.append(f"{variant}: built but did not load: {e}")
-        finally:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-    raise _Unavailable(f"build with {cc!r} failed: " + "; ".join(errors))
+            res = _run(cmd)
+        except (OSError, subprocess.SubprocessError) as e:
+            raise _Unavailable(f"build with {cc!r} failed: {e}") from None
+        if res.returncode != 0:
+            last = (res.stderr.strip().splitlines() or [f"exit status {res.returncode}"])[-1]
+            raise _Unavailable(f"build with {cc!r} failed: {last}")
+        os.replace(tmp, path)  # atomic: a reader sees the old file or the whole new one
+        try:
+            return NativeLibrary(_open(path), path, time.perf_counter() - t0, True)
+        except OSError as e:
+            raise _Unavailable(f"build with {cc!r} failed: built but did not load: {e}") from None
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
 
 
 def _open(path) -> ctypes.CDLL:
@@ -265,4 +254,6 @@ def _open(path) -> ctypes.CDLL:
         b = getattr(lib, f"anfis_backward_{t}")
         b.argtypes = [i, i, i, i, lg] + [p] * 7 + [i, p, p, p, p]
         b.restype = i
+    lib.anfis_math.argtypes = [i, i, p, p, lg]  # the kernel's own exp / log, for the tests
+    lib.anfis_math.restype = None
     return lib

@@ -22,16 +22,6 @@
 #include <stdlib.h>
 #include <string.h>
 
-#ifdef ANFIS_MVEC
-/* glibc's libmvec: vector expf and logf (at most 4 ulp), which gcc calls from vectorised loops
- * (float64 uses anfis_exp and anfis_log below: 2.6 ms of a 16.7 ms pass 1 faster on the paper's
- * workload than libmvec's calls) */
-#pragma omp declare simd notinbranch
-float expf(float);
-#pragma omp declare simd notinbranch
-float logf(float);
-#endif
-
 /* samples per block, per type (BT_F32, BT_F64): the working set of a block, the same bytes in
  * both types, stays in the L1/L2 caches, and the Gram tiles run 16 vectors long */
 #define BT_F32 256
@@ -64,6 +54,15 @@ float logf(float);
 #define ANFIS_CAT_(a, b) a##_##b
 #define ANFIS_CAT(a, b) ANFIS_CAT_(a, b)
 
+/* the math functions below are inlined wherever they are called: a call in a sample loop keeps it
+ * scalar (gcc's size limits left float64's exp uninlined in pass 1 once the test entry point
+ * anfis_math called it too: pass 1 2x slower) */
+#if defined(__GNUC__)
+#define ANFIS_INLINE static inline __attribute__((always_inline))
+#else
+#define ANFIS_INLINE static inline
+#endif
+
 static long anfis_ipow(long base, int e) {
     long r = 1;
     while (e-- > 0) r *= base;
@@ -80,7 +79,7 @@ static inline unsigned long long anfis_asuint(double d) { unsigned long long u; 
  * Taylor polynomial to r^13 (truncation under 5e-18 relative), then times 2^n1 2^n2 (n1 + n2 =
  * n: the range down to the subnormals and up to the overflow).  x is clamped to +-750 first:
  * e^x is then 0 below about -745 and inf above about 709.78, as libm's; nan stays nan. */
-static inline double anfis_exp(double x) {
+ANFIS_INLINE double anfis_exp(double x) {
     const double shifter = 0x1.8p52, log2e = 0x1.71547652b82fep0;
     const double ln2_hi = 0x1.62e42fee00000p-1, ln2_lo = 0x1.a39ef35793c76p-33;
     double xc = x < -750.0 ? -750.0 : x;
@@ -119,7 +118,7 @@ static inline double anfis_exp(double x) {
  * f = m - 1, s = f / (2 + f), log(1 + f) = f - f^2/2 + s (f^2/2 + R(s^2)); under 1 ulp.
  * inf and nan give themselves (the kernel's inputs are >= 1e-30: no zero, subnormal or
  * negative input reaches it). */
-static inline double anfis_log(double x) {
+ANFIS_INLINE double anfis_log(double x) {
     const double ln2_hi = 6.93147180369123816490e-01, ln2_lo = 1.90821492927058770002e-10;
     const double lg1 = 6.666666666666735130e-01, lg2 = 3.999999999940941908e-01,
                  lg3 = 2.857142874366239149e-01, lg4 = 2.222219843214978396e-01,
@@ -144,12 +143,80 @@ static inline double anfis_log(double x) {
     return anfis_asdouble((anfis_asuint(l) & keep) | (ix & ~keep));
 }
 
+/* float32 e^x and log x of our own, as the float64 ones: branch-free, inlined and vectorised (no
+ * call, no registers spilled around one), each step an explicit fmaf() or one rounded operation. */
+static inline float anfis_asfloat(unsigned int u) { float f; memcpy(&f, &u, sizeof f); return f; }
+static inline unsigned int anfis_asuint32(float f) { unsigned int u; memcpy(&u, &f, sizeof u); return u; }
+
+/* e^x: x = n ln2 + r (|r| <= ln2 / 2), e^r by its Taylor polynomial to r^7 (truncation under 6e-9
+ * relative), times 2^n1 2^n2 (n1 + n2 = n: down to the subnormals, up to the overflow); x clamped
+ * to [-104, 89] first (e^x is 0 below about -103.97 and inf above about 88.72); nan stays nan. */
+ANFIS_INLINE float anfis_expf(float x) {
+    const float shifter = 0x1.8p23f, log2e = 0x1.715476p0f, ln2_hi = 0x1.62e4p-1f, ln2_lo = 0x1.7f7d1cp-20f;
+    float xc = x < -104.0f ? -104.0f : x;
+    xc = xc > 89.0f ? 89.0f : xc;
+    float kd = fmaf(xc, log2e, shifter);
+    int n = (int)(anfis_asuint32(kd) - anfis_asuint32(shifter));
+    kd = kd - shifter;
+    float r = fmaf(-kd, ln2_hi, xc);
+    r = fmaf(-kd, ln2_lo, r);
+    float p = 1.0f / 5040.0f;
+    p = fmaf(p, r, 1.0f / 720.0f);
+    p = fmaf(p, r, 1.0f / 120.0f);
+    p = fmaf(p, r, 1.0f / 24.0f);
+    p = fmaf(p, r, 1.0f / 6.0f);
+    p = fmaf(p, r, 0.5f);
+    p = fmaf(p, r * r, r);
+    p = p + 1.0f;
+    int n1 = (int)(((unsigned int)(n + 256)) >> 1) - 128, n2 = n - n1;
+    float s1 = anfis_asfloat((unsigned int)(n1 + 127) << 23), s2 = anfis_asfloat((unsigned int)(n2 + 127) << 23);
+    float e = p * s1 * s2;
+    unsigned int keep = -(unsigned int)(x == x);
+    return anfis_asfloat((anfis_asuint32(e) & keep) | (anfis_asuint32(x) & ~keep));
+}
+
+/* log x for x > 0 (FreeBSD's e_logf.c without branches): x = 2^k m, m in [sqrt(2)/2, sqrt(2)),
+ * f = m - 1, s = f / (2 + f), log(1 + f) = f - f^2/2 + s (f^2/2 + R(s^2)); under 1 ulp.  inf and
+ * nan give themselves (the kernel's inputs are >= 1e-30). */
+ANFIS_INLINE float anfis_logf(float x) {
+    const float ln2_hi = 6.9313812256e-01f, ln2_lo = 9.0580006145e-06f;
+    const float lg1 = 0xaaaaaa.0p-24f, lg2 = 0xccce13.0p-25f, lg3 = 0x91e9ee.0p-25f, lg4 = 0xf89e26.0p-26f;
+    unsigned int ix = anfis_asuint32(x), off = 0x3f3504f3u; /* sqrt(2) / 2 */
+    int k = (int)(ix - off) >> 23;
+    float m = anfis_asfloat(ix - ((unsigned int)k << 23));
+    float f = m - 1.0f;
+    float s = f / (2.0f + f);
+    float z = s * s, w = z * z;
+    float t1 = w * fmaf(w, lg4, lg2);
+    float t2 = z * fmaf(w, lg3, lg1);
+    float R = t2 + t1;
+    float hfsq = 0.5f * f * f;
+    float dk = (float)k;
+    float l = dk * ln2_hi - ((hfsq - (s * (hfsq + R) + dk * ln2_lo)) - f);
+    unsigned int keep = -(unsigned int)(x < __builtin_inff());
+    return anfis_asfloat((anfis_asuint32(l) & keep) | (ix & ~keep));
+}
+
+/* for the tests: y[i] = e^x[i] (which 0) or log x[i] (which 1) by the kernel's own functions, in
+ * float32 (single 1) or float64 (single 0) */
+void anfis_math(int which, int single, const void *x, void *y, long n) {
+    if (single) {
+        const float *xs = (const float *)x;
+        float *ys = (float *)y;
+        for (long i = 0; i < n; i++) ys[i] = which ? anfis_logf(xs[i]) : anfis_expf(xs[i]);
+    } else {
+        const double *xd = (const double *)x;
+        double *yd = (double *)y;
+        for (long i = 0; i < n; i++) yd[i] = which ? anfis_log(xd[i]) : anfis_exp(xd[i]);
+    }
+}
+
 #define REAL float
 #define UINT unsigned int
 #define BT BT_F32
 #define TSFX f32
-#define EXP expf
-#define LOG logf
+#define EXP anfis_expf
+#define LOG anfis_logf
 #define FUSED_GRAM 1
 #define FUSED_KEPT 1
 #include "native_epoch.inc"
@@ -165,7 +232,7 @@ static inline double anfis_log(double x) {
 #include "native_epoch.inc"
 
 /* the interface version native.py checks (bump when a signature changes) */
-int anfis_native_version(void) { return 5; }
+int anfis_native_version(void) { return 6; }
 
 /* samples per block for a REAL of real_bytes bytes (the layout of what anfis_gram keeps for
  * anfis_backward) */

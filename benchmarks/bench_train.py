@@ -205,7 +205,7 @@ def native_build_times() -> str:
     import tempfile
 
     code = ("import time, anfis_torch.native as n; t = time.perf_counter(); lib = n.load(); "
-            "print('none' if lib is None else f'{time.perf_counter() - t:.3f} {lib.built} {lib.variant}', "
+            "print('none' if lib is None else f'{time.perf_counter() - t:.3f} {lib.built}', "
             "n.unavailable_reason())")
     with tempfile.TemporaryDirectory() as cache:
         env = dict(os.environ, ANFIS_CACHE=cache, ANFIS_NATIVE="1")
@@ -215,8 +215,8 @@ def native_build_times() -> str:
             out.append(res.stdout.split())
     if out[0][0] == "none":
         return "native kernel unavailable: " + " ".join(out[0][1:])
-    (t1, b1, var), (t2, b2, _) = out[0][:3], out[1][:3]
-    return (f"native library ({var}): first build {float(t1):.2f} s (built={b1}), cached load "
+    (t1, b1), (t2, b2) = out[0][:2], out[1][:2]
+    return (f"native library: first build {float(t1):.2f} s (built={b1}), cached load "
             f"{float(t2) * 1e3:.1f} ms (built={b2}), each in a fresh process (load() alone, after the imports)")
 
 

@@ -100,6 +100,58 @@ def test_native_kept_and_recomputed_pass_2_agree():
         fe.backward()
 
 
+def _own_math(lib, which: int, x: torch.Tensor) -> torch.Tensor:
+    """The kernel's own ``exp`` (which 0) or ``log`` (which 1) of ``x`` (float32 or float64)."""
+    x = x.contiguous()
+    y = torch.empty_like(x)
+    lib.lib.anfis_math(which, int(x.dtype == torch.float32), x.data_ptr(), y.data_ptr(), x.numel())
+    return y
+
+
+def _ulps(got: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
+    """|got - ref| in units of the last place of ``ref`` rounded to ``got``'s type (ref in float64)."""
+    finfo = torch.finfo(got.dtype)
+    spacing = torch.nextafter(ref.to(got.dtype).abs(), torch.tensor(finfo.max, dtype=got.dtype)).double() \
+        - ref.to(got.dtype).abs().double()
+    return (got.double() - ref).abs() / spacing
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_own_exp_and_log_are_within_about_one_ulp_and_keep_ieee_edges(dtype):
+    """Both types' exp and log are the kernel's own (inlined, vectorised), over the ranges the
+    grades reach: float32 within 1.1 ulp of float64's; float64 at most one ulp from the correctly
+    rounded value (numpy's 80-bit long double, rounded to float64); overflow, underflow, inf and
+    nan as libm's.  (Measured: float32 exp 1.04, log 0.72 ulp; float64 1 and 1.)"""
+    import numpy as np
+
+    lib = _lib()
+    g = torch.Generator().manual_seed(0)
+    top = 88.0 if dtype == torch.float32 else 709.0
+    bottom = -87.0 if dtype == torch.float32 else -708.0  # normal results: the subnormals below
+    x = torch.cat([torch.rand(200_000, generator=g, dtype=torch.float64) * (top - bottom) + bottom,
+                   torch.rand(100_000, generator=g, dtype=torch.float64) * 2 - 1]).to(dtype)
+    q = torch.cat([10 ** (torch.rand(200_000, generator=g, dtype=torch.float64) * 68 - 30),
+                   torch.rand(100_000, generator=g, dtype=torch.float64) * 1.5 + 0.5]).to(dtype)
+    q = q[q != 1]
+    if dtype == torch.float32:
+        ref_e, ref_l = torch.exp(x.double()), torch.log(q.double())
+    else:  # long double (80-bit x87) carries 11 more bits than float64
+        ref_e = torch.from_numpy(np.exp(x.numpy().astype(np.longdouble)).astype(np.float64))
+        ref_l = torch.from_numpy(np.log(q.numpy().astype(np.longdouble)).astype(np.float64))
+        if np.finfo(np.longdouble).nmant <= 52:
+            pytest.skip("no extended long double here for a float64 reference")
+    ue, ul = _ulps(_own_math(lib, 0, x), ref_e), _ulps(_own_math(lib, 1, q), ref_l)
+    assert float(ue.max()) <= 1.1, float(ue.max())
+    assert float(ul.max()) <= 1.1, float(ul.max())
+    big = torch.tensor([top + 2, 1e30, float("inf")], dtype=dtype)
+    small = torch.tensor([bottom - 100, -1e30, -float("inf")], dtype=dtype)
+    assert torch.isinf(_own_math(lib, 0, big)).all()
+    assert (_own_math(lib, 0, small) == 0).all()
+    assert torch.isnan(_own_math(lib, 0, torch.tensor([float("nan")], dtype=dtype))).all()
+    edge = _own_math(lib, 1, torch.tensor([1.0, float("inf"), float("nan")], dtype=dtype))
+    assert edge[0] == 0 and torch.isinf(edge[1]) and torch.isnan(edge[2])
+
+
 @pytest.mark.parametrize("S,D,M", [(3, 3, 2), (2, 2, 3)])
 def test_native_equals_the_torch_kernel_in_float32(S, D, M):
     _lib()
@@ -190,7 +242,7 @@ def test_a_failing_compiler_falls_back_and_says_why(monkeypatch, tmp_path, kind)
         cc.write_text('#!/bin/sh\nif [ "$1" = "--version" ]; then echo fakecc 1.0; exit 0; fi\n'
                       'echo "fakecc: error: cannot build" >&2\nexit 1\n')
         cc.chmod(0o755)
-        why = "failed: libmvec: fakecc: error: cannot build; libm: fakecc: error: cannot build"
+        why = "failed: fakecc: error: cannot build"
     _fresh_loader(monkeypatch, tmp_path / "cache")
     monkeypatch.setenv("CC", str(cc))
     with pytest.warns(RuntimeWarning, match="native training kernel off .*" + why.replace("(", r"\(")):
