@@ -217,8 +217,6 @@ void anfis_math(int which, int single, const void *x, void *y, long n) {
 #define TSFX f32
 #define EXP anfis_expf
 #define LOG anfis_logf
-#define FUSED_GRAM 1
-#define FUSED_KEPT 1
 #include "native_epoch.inc"
 
 #define REAL double
@@ -227,8 +225,6 @@ void anfis_math(int which, int single, const void *x, void *y, long n) {
 #define TSFX f64
 #define EXP anfis_exp
 #define LOG anfis_log
-#define FUSED_GRAM 0 /* float64's fused pass-1 loop of two inlined exponentials stayed scalar: 1.5x slower */
-#define FUSED_KEPT 1
 #include "native_epoch.inc"
 
 /* the interface version native.py checks (bump when a signature changes) */

@@ -129,11 +129,10 @@ static void F(grades)(int D, int M, const REAL *ia, const REAL *cia, const REAL 
     }
 }
 
-#if FUSED_GRAM
 /* Two MFs per input (M = 2, the paper's banks), pass 1: grades of one block as F(grades) and each
  * input's pairs nu_m nu_m' as anfis_gram forms them, the same operations in the same order (the
- * same bits), in one loop per input instead of a dozen: the block's rows t, t2, z and the shift
- * are not written and read back.  Out: lt, mu (D*2, BT) (what pass 2 keeps), nu (D*2, BT) and
+ * same bits), in five loops per input instead of a dozen: the block's rows t, t2 and z are not
+ * written and read back.  Out: lt, mu (D*2, BT) (what pass 2 keeps), nu (D*2, BT) and
  * pn (D*3, BT), the pairs (0,0), (0,1), (1,1). */
 static void F(grades2_gram)(int D, const REAL *ia, const REAL *cia, const REAL *bb, const REAL *xb,
                             REAL *lt, REAL *mu, REAL *nu, REAL *pn) {
@@ -154,15 +153,19 @@ static void F(grades2_gram)(int D, const REAL *ia, const REAL *cia, const REAL *
             l0[b] = LOG(q0);
             l1[b] = LOG(q1);
         }
+        /* the shift into u1's row, then e^(z - shift) one MF a loop (on AVX2 gcc left the loop of both
+         * exponentials and the shift scalar: "control flow in loop") */
 #pragma GCC ivdep
         for (int b = 0; b < BT; b++) {
             REAL z0 = l0[b] * b0, z1 = l1[b] * b1;
             REAL sh = z1 < z0 ? z1 : z0;
             REAL v = sh - (REAL)60;
-            sh = v > 0 ? v : (REAL)0;
-            u0[b] = EXP(z0 - sh);
-            u1[b] = EXP(z1 - sh);
+            u1[b] = v > 0 ? v : (REAL)0;
         }
+#pragma GCC ivdep
+        for (int b = 0; b < BT; b++) u0[b] = EXP(l0[b] * b0 - u1[b]);
+#pragma GCC ivdep
+        for (int b = 0; b < BT; b++) u1[b] = EXP(l1[b] * b1 - u1[b]);
         /* the divisions in a loop of their own (beside the calls they waited for the exponentials) */
 #pragma GCC ivdep
         for (int b = 0; b < BT; b++) {
@@ -180,9 +183,7 @@ static void F(grades2_gram)(int D, const REAL *ia, const REAL *cia, const REAL *
     }
 }
 
-#endif
 
-#if FUSED_KEPT
 /* M = 2, pass 2 with pass 1's log t2 and mu kept (lt, mu (D*2, BT), read): nu (D*2, BT) and the
  * gradient pieces (D*2*3, BT) as F(grades) forms them (the same bits), one loop per input. */
 static void F(grades2_kept)(int D, const REAL *ia, const REAL *cia, int mask_floor, const REAL *xb,
@@ -222,9 +223,7 @@ static void F(grades2_kept)(int D, const REAL *ia, const REAL *cia, int mask_flo
         }
     }
 }
-#endif
 
-#if FUSED_KEPT
 /* Pass 2's rest for three inputs of two MFs each and order 1 (D = 3, M = 2, P = 4: every bank of
  * the paper), one block, in one loop over the samples: the strengths wbar_r (the products of
  * F(chain), left to right), f_r = theta_r . [x', 1] and wbar_r f_r (as the rule loop: theta_r0 x'_0
@@ -264,7 +263,6 @@ static void F(pass2_d3m2)(const REAL *xb, const REAL *yb, const REAL *mid, const
     }
 #undef P2_RULE
 }
-#endif
 
 /* Products over the inputs of one row of each input's Q factors, fac (D*Q, BT) -> out
  * (Q^D, BT), MATLAB order (the last input fastest), multiplied left to right as
@@ -456,14 +454,12 @@ int F(anfis_gram)(int S, int D, int M, int P, long N, const REAL *x, const REAL 
             /* with keep: log t2 and mu written straight into the block's kept rows */
             REAL *kb = keep ? keep + ((long)s * nblocks + n0 / BT) * 2 * DM * BT : NULL;
             REAL *ltb = kb ? kb : lt, *mub = kb ? kb + DM * BT : mu;
-#if FUSED_GRAM
             if (M == 2)
                 F(grades2_gram)(D, ia, cia, bb, xb, ltb, mub, nu, pn);
             else
-#endif
-            F(grades)(D, M, ia, cia, bb, mask_floor, xb, t, t2, ltb, z, sh, mub, nu, NULL, NULL);
+                F(grades)(D, M, ia, cia, bb, mask_floor, xb, t, t2, ltb, z, sh, mub, nu, NULL, NULL);
             /* each input's pairs nu_m nu_m' (m <= m'), column by column, as GridRules.strength_pairs */
-            for (int d = 0; d < D && !(FUSED_GRAM && M == 2); d++) {
+            for (int d = 0; d < D && M != 2; d++) {
                 int k = 0;
                 for (int m = 0; m < M; m++)
                     for (int i = 0; i <= m; i++, k++) {
@@ -543,13 +539,10 @@ ANFIS_O3 int F(anfis_backward)(int S, int D, int M, int P, long N, const REAL *x
             F(load_block)(D, N, n0, nb, xs, ys, xb, yb);
             const REAL *kb = kept ? kept + ((long)s * nblocks + n0 / BT) * 2 * DM * BT : NULL;
             REAL *ltb = kb ? (REAL *)kb : lt, *mub = kb ? (REAL *)kb + DM * BT : mu; /* read only when kept */
-#if FUSED_KEPT
             if (M == 2 && kb)
                 F(grades2_kept)(D, ia, cia, mask_floor, xb, ltb, mub, nu, pieces);
             else
-#endif
-            F(grades)(D, M, ia, cia, bb, mask_floor, xb, t, t2, ltb, z, sh, mub, nu, pieces, kb);
-#if FUSED_KEPT
+                F(grades)(D, M, ia, cia, bb, mask_floor, xb, t, t2, ltb, z, sh, mub, nu, pieces, kb);
             if (D == 3 && M == 2 && P == 4) {
                 REAL *mask = yhat, *ek = gs; /* the rows of yhat and g, spare here */
                 for (int b = 0; b < BT; b++) mask[b] = (REAL)1;
@@ -561,7 +554,6 @@ ANFIS_O3 int F(anfis_backward)(int S, int D, int M, int P, long N, const REAL *x
                         F(dot_block)(pieces + (3 * k + j) * BT, ek + k * BT, lanes + (3 * k + j) * VW);
                 continue;
             }
-#endif
             F(chain)(D, M, nu, buf0, buf1, wbar);
             F(regressors)(D, P, xb, mid + (long)s * D, half + (long)s * D, xr);
             for (long r = 0; r < R; r++) { /* wf = wbar_r f_r, f_r = theta_r . [x', 1] */
@@ -614,5 +606,3 @@ ANFIS_O3 int F(anfis_backward)(int S, int D, int M, int P, long N, const REAL *x
 #undef TSFX
 #undef EXP
 #undef LOG
-#undef FUSED_GRAM
-#undef FUSED_KEPT
