@@ -29,6 +29,12 @@ thread and with all cores.  Printed beside them:
 float32 and float64, the autograd path; the matmul limit is the GPU's batched
 matmul on the same shape; wall times after ``torch.cuda.synchronize``).
 
+``--against DIR`` runs only this: this tree's C passes against another tree's, side by side in one process
+(DIR: the folder of that tree's ``native_epoch.c``, e.g. a worktree of main's ``anfis_torch``): both
+built with this tree's flags, then batched fits alternating between the two libraries, the same
+Python around them, medians and their ratio per dtype and the largest RMSE difference (the
+host's speed drifts between minutes: only such side-by-side figures judge a change).
+
 ``--busy`` adds the thread check: each configuration in a fresh process, once
 alone and once beside a busy process (``while True: pass``): 1 thread, 2
 threads and the library's default choice with its wait policy
@@ -37,6 +43,7 @@ threads and the library's default choice with its wait policy
 torch.profiler table of one batched fit.
 
     python benchmarks/bench_train.py [--repeats 3] [--threads 1 2] [--busy] [--profile] [--device cuda]
+                                     [--against DIR [--fits 12]]
 """
 
 from __future__ import annotations
@@ -279,6 +286,80 @@ def busy_check(calls: int, timeout: float) -> None:
                 busy.wait()
 
 
+def _build_kernel(folder: str, out_dir: str):
+    """The native library built from ``folder/native_epoch.c`` with this tree's flags (older trees'
+    libmvec build where their source asks for it), loaded without the interface check (the two
+    passes' signatures are the same since version 5)."""
+    import ctypes
+    from pathlib import Path
+
+    from anfis_torch import native
+
+    src = Path(folder) / "native_epoch.c"
+    if not src.is_file():
+        sys.exit(f"--against: expected {src} (the folder of a tree's native_epoch.c), got no such file")
+    cc = native.compiler()
+    if cc is None:
+        sys.exit("--against: expected a C compiler, got none")
+    old_mvec = "ANFIS_MVEC" in src.read_text()
+    out = os.path.join(out_dir, f"kernel_{abs(hash(str(src.resolve())))}.so")
+    cmd = [cc, *native.FLAGS, *(["-DANFIS_MVEC", "-fopenmp-simd"] if old_mvec else []), str(src), "-o", out,
+           *(["-lmvec", "-lm"] if old_mvec else native.LIBS)]
+    res = subprocess.run(cmd, capture_output=True, text=True)
+    if res.returncode != 0:
+        sys.exit(f"--against: building {src} failed: {res.stderr.strip()[-500:]}")
+    lib = ctypes.CDLL(out)
+    i, lg, p = ctypes.c_int, ctypes.c_long, ctypes.c_void_p
+    lib.anfis_native_block.argtypes = [i]
+    for t in ("f32", "f64"):
+        for name, extra in (("anfis_gram", [p, p]), ("anfis_backward", [p, p, p, p])):
+            fn = getattr(lib, f"{name}_{t}")
+            fn.argtypes = [i, i, i, i, lg] + [p] * 7 + [i] + extra
+            fn.restype = i
+    return native.NativeLibrary(lib, Path(out), 0.0, True)
+
+
+def against(folder: str, fits: int) -> None:
+    """This tree's C passes against ``folder``'s, side by side in one process (one thread)."""
+    import statistics
+    import tempfile
+    from pathlib import Path
+
+    from anfis_torch import native
+
+    here = Path(native.__file__).resolve().parent
+    with tempfile.TemporaryDirectory() as tmp:
+        libs = {"this tree": _build_kernel(str(here), tmp), "against": _build_kernel(folder, tmp)}
+        current = [None]
+        saved = native.load
+        native.load = lambda: current[0]  # what FusedEpoch asks for
+        try:
+            print(f"\nside by side in one process, 1 thread, {fits} batched fits each, alternating: this tree's "
+                  f"C passes against {folder}'s (the same Python around both)")
+            for dtype in (torch.float32, torch.float64):
+                x, y = workload(dtype)
+                times = {k: [] for k in libs}
+                rmse = {}
+                for name, lib in libs.items():  # warm-up, and the fits' errors
+                    current[0] = lib
+                    rmse[name] = batched(x, y, dtype, 1).train_rmse
+                for i in range(fits):
+                    order = list(libs) if i % 2 == 0 else list(libs)[::-1]
+                    for name in order:
+                        current[0] = libs[name]
+                        t = time.perf_counter()
+                        batched(x, y, dtype, 1)
+                        times[name].append(time.perf_counter() - t)
+                med = {k: statistics.median(v) for k, v in times.items()}
+                diff = float((rmse["this tree"].double() - rmse["against"].double()).abs().max())
+                print(f"  {str(dtype).replace('torch.', ''):<8} this tree {med['this tree']:.3f} s, against "
+                      f"{med['against']:.3f} s (medians; min {min(times['this tree']):.3f} / "
+                      f"{min(times['against']):.3f}): {med['this tree'] / med['against']:.2f}x; max |dRMSE| {diff:.2e}",
+                      flush=True)
+        finally:
+            native.load = saved
+
+
 def profile_table(device: str = "cpu") -> None:
     from torch.profiler import ProfilerActivity, profile
 
@@ -301,12 +382,18 @@ def main() -> None:
     ap.add_argument("--busy-timeout", type=float, default=120.0)
     ap.add_argument("--profile", action="store_true", help="also print a profile of one batched fit")
     ap.add_argument("--device", default="cpu", help="cpu or cuda (the batched workload on a GPU)")
+    ap.add_argument("--against", metavar="DIR", help="only this: this tree's C passes against DIR's native_epoch.c, "
+                    "side by side in one process")
+    ap.add_argument("--fits", type=int, default=12, help="batched fits per library for --against")
     ap.add_argument("--child-fit", nargs=3, metavar=("THREADS", "DTYPE", "CALLS"), help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child_fit:
         child_fit(args.child_fit[0], args.child_fit[1], int(args.child_fit[2]))
         return
 
+    if args.against:
+        against(args.against, args.fits)
+        return
     dev = args.device
     if torch.device(dev).type == "cuda":
         if not torch.cuda.is_available():

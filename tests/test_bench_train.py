@@ -75,3 +75,32 @@ def test_pair_counts_are_the_kernels(bench):
     fe = FusedEpoch(model, x, torch.rand(50, 1, dtype=torch.float64), native=False)
     assert model.rules.n_strength_pairs == bench.U
     assert fe.n_reg + model.consequent.n_params == bench.NP
+
+
+def test_against_builds_a_tree_kernel_that_gives_the_packages_sums(bench, tmp_path):
+    """--against's build of a tree's C passes (here the package's own source) computes what the
+    package's library does: the same pair sums, to the bit."""
+    from pathlib import Path
+
+    from anfis_torch import ANFIS, native
+    from anfis_torch.fused import FusedEpoch
+
+    if native.load() is None:
+        pytest.skip(f"native kernel unavailable: {native.unavailable_reason()}")
+    lib = bench._build_kernel(str(Path(native.__file__).resolve().parent), str(tmp_path))
+    g = torch.Generator().manual_seed(0)
+    x = torch.rand(700, 2, 3, generator=g, dtype=torch.float64) * 0.06 + 0.05
+    y = torch.rand(700, 2, generator=g, dtype=torch.float64)
+    model = ANFIS(2, 3, 2, dtype=torch.float64).init_from_data(x)
+    want = FusedEpoch(model, x, y).gram().ata
+    saved = native.load
+    native.load = lambda: lib
+    try:
+        fe = FusedEpoch(model, x, y)
+        assert fe.native is lib
+        got = fe.gram().ata
+    finally:
+        native.load = saved
+    assert torch.equal(got, want)
+    with pytest.raises(SystemExit, match="native_epoch.c"):
+        bench._build_kernel(str(tmp_path / "nowhere"), str(tmp_path))
