@@ -45,7 +45,7 @@ from typing import Dict, List, Optional, Tuple, Union
 
 import torch
 
-__all__ = ["FLAGS", "NativeLibrary", "load", "unavailable_reason", "cache_dir", "compiler", "supports_native"]
+__all__ = ["FLAGS", "LIBS", "NativeLibrary", "load", "unavailable_reason", "cache_dir", "compiler", "supports_native"]
 
 log = logging.getLogger(__name__)
 
