@@ -147,14 +147,15 @@ static void F(grades2_gram)(int D, const REAL *ia, const REAL *cia, const REAL *
         /* the rows do not overlap: without ivdep gcc wanted more run-time alias checks than it makes
          * (ten streams) and left the loop scalar */
 #pragma GCC ivdep
-        for (int b = 0; b < BT; b++) { /* the logs first: each vector call clobbers the registers */
+        for (int b = 0; b < BT; b++) { /* the logs, into the rows pass 2 keeps */
             REAL t0 = xd[b] * ia0 - c0, t1 = xd[b] * ia1 - c1;
             REAL q0 = F(floor_t2)(t0 * t0, floor_t2), q1 = F(floor_t2)(t1 * t1, floor_t2);
             l0[b] = LOG(q0);
             l1[b] = LOG(q1);
         }
-        /* the shift into u1's row, then e^(z - shift) one MF a loop (on AVX2 gcc left the loop of both
-         * exponentials and the shift scalar: "control flow in loop") */
+        /* the shift into u1's row, then e^(z - shift) one MF a loop, z = b log t2 formed again in each
+         * (the same product; on AVX2 gcc left one loop of both exponentials and the shift scalar:
+         * "control flow in loop") */
 #pragma GCC ivdep
         for (int b = 0; b < BT; b++) {
             REAL z0 = l0[b] * b0, z1 = l1[b] * b1;
@@ -166,7 +167,7 @@ static void F(grades2_gram)(int D, const REAL *ia, const REAL *cia, const REAL *
         for (int b = 0; b < BT; b++) u0[b] = EXP(l0[b] * b0 - u1[b]);
 #pragma GCC ivdep
         for (int b = 0; b < BT; b++) u1[b] = EXP(l1[b] * b1 - u1[b]);
-        /* the divisions in a loop of their own (beside the calls they waited for the exponentials) */
+        /* the divisions in a loop of their own (beside the exponentials each waited for its own) */
 #pragma GCC ivdep
         for (int b = 0; b < BT; b++) {
             REAL m0 = (REAL)1 / (u0[b] + (REAL)1), m1 = (REAL)1 / (u1[b] + (REAL)1);
@@ -182,7 +183,6 @@ static void F(grades2_gram)(int D, const REAL *ia, const REAL *cia, const REAL *
         }
     }
 }
-
 
 /* M = 2, pass 2 with pass 1's log t2 and mu kept (lt, mu (D*2, BT), read): nu (D*2, BT) and the
  * gradient pieces (D*2*3, BT) as F(grades) forms them (the same bits), one loop per input. */
