@@ -183,7 +183,11 @@ def pair_basis(model: ANFIS) -> Tensor:
     x'_a x'_b B_ap B_bq`` and ``x_p y = sum_a x'_a y B_ap``.  The same linear map as
     ``T^T (.) T`` on the Gram matrix, applied to the ``U x NP`` distinct sums before the gather
     instead of the ``RP x RP`` matrix after it (float64)."""
-    block = _rule_basis(model).to(torch.float64)  # (S, P, P): B
+    return _pair_map(_rule_basis(model).to(torch.float64))
+
+
+def _pair_map(block: Tensor) -> Tensor:
+    """:func:`pair_basis` from the block ``B (S, P, P)`` (float64)."""
     p = block.shape[-1]
     first, second, _ = symmetric_pairs(p)  # (NR,): the pairs a <= b, and p <= q
     ba, bb = block[:, first], block[:, second]  # (S, NR, P): rows B_a., B_b. of each pair
@@ -195,6 +199,14 @@ def pair_basis(model: ANFIS) -> Tensor:
     out[:, :nr, :nr] = lr
     out[:, nr:, nr:] = block  # L_y[a, p] = B_ap
     return out
+
+
+def _basis_maps(model: ANFIS) -> Tuple[Tensor, Tensor]:
+    """What the epoch maps between the centred and the plain regressors with (float64): the pair
+    sums' map ``L (S, NP, NP)`` (:func:`pair_basis`) and ``B^T (S, P, P)``, which takes each rule's
+    consequents to the centred basis (``theta'_r = theta_r B^T`` as rows)."""
+    block = _rule_basis(model).to(torch.float64)  # (S, P, P): B
+    return _pair_map(block), block.transpose(1, 2).contiguous()
 
 
 def gram_index(model: ANFIS) -> Tensor:
@@ -378,8 +390,7 @@ class FusedEpoch:
                               torch.empty(s, d, rules.pair_scratch, b, **kw) if rules.pair_scratch else None,
                               torch.empty(s, u, b, **kw)) for b in set(sizes)}
         self._pair_sums32 = None if ref.dtype == torch.float64 else torch.empty(s, u, self.n_reg + p, **kw)
-        self.pair_map = pair_basis(model)  # (S, NP, NP): centred pair sums -> plain
-        self.theta_map = _rule_basis(model).to(torch.float64).transpose(1, 2).contiguous()  # (S, P, P): B^T
+        self.pair_map, self.theta_map = _basis_maps(model)  # (S, NP, NP): pair sums -> plain; (S, P, P): B^T
         self.index = gram_index(model)  # (RP, RP)
 
     def _init_native(self, x: Tensor, y: Tensor) -> None:
@@ -403,8 +414,7 @@ class FusedEpoch:
                                        dtype=ref.dtype) if self.keep else None
         p = m.consequent.n_params
         self.n_reg = p * (p + 1) // 2  # the regressor pairs x'_p x'_q (p <= q); the C code forms them
-        self.pair_map = pair_basis(m)  # (S, NP, NP): centred pair sums -> plain
-        self.theta_map = _rule_basis(m).to(torch.float64).transpose(1, 2).contiguous()  # (S, P, P): B^T
+        self.pair_map, self.theta_map = _basis_maps(m)  # (S, NP, NP): pair sums -> plain; (S, P, P): B^T
         self.index = gram_index(m)  # (RP, RP)
         self.quadratic = None
 

@@ -45,7 +45,7 @@ from typing import Dict, List, Optional, Tuple, Union
 
 import torch
 
-__all__ = ["FLAGS", "LIBS", "NativeLibrary", "load", "unavailable_reason", "cache_dir", "compiler", "supports_native"]
+__all__ = ["FLAGS", "LIBS", "NativeLibrary", "bind_passes", "load", "unavailable_reason", "cache_dir", "compiler", "supports_native"]
 
 log = logging.getLogger(__name__)
 
@@ -241,12 +241,11 @@ def _build_or_load(cc: Optional[str]) -> NativeLibrary:
             os.unlink(tmp)
 
 
-def _open(path) -> ctypes.CDLL:
-    lib = ctypes.CDLL(str(path))
-    lib.anfis_native_block.argtypes = [ctypes.c_int]
-    if lib.anfis_native_version() != VERSION:
-        raise OSError(f"expected interface version {VERSION}, got {lib.anfis_native_version()}")
+def bind_passes(lib: ctypes.CDLL) -> ctypes.CDLL:
+    """Declare the two passes' signatures (and the block size's) on a loaded kernel library; the
+    same since interface version 5, so an older tree's build binds too (``bench_train --against``)."""
     i, lg, p = ctypes.c_int, ctypes.c_long, ctypes.c_void_p
+    lib.anfis_native_block.argtypes = [i]
     for t in ("f32", "f64"):
         g = getattr(lib, f"anfis_gram_{t}")
         g.argtypes = [i, i, i, i, lg] + [p] * 7 + [i, p, p]
@@ -254,6 +253,14 @@ def _open(path) -> ctypes.CDLL:
         b = getattr(lib, f"anfis_backward_{t}")
         b.argtypes = [i, i, i, i, lg] + [p] * 7 + [i, p, p, p, p]
         b.restype = i
-    lib.anfis_math.argtypes = [i, i, p, p, lg]  # the kernel's own exp / log, for the tests
-    lib.anfis_math.restype = None
+    return lib
+
+
+def _open(path) -> ctypes.CDLL:
+    lib = ctypes.CDLL(str(path))
+    if lib.anfis_native_version() != VERSION:
+        raise OSError(f"expected interface version {VERSION}, got {lib.anfis_native_version()}")
+    bind_passes(lib)
+    lib.anfis_math.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_long]
+    lib.anfis_math.restype = None  # the kernel's own exp / log, for the tests
     return lib

@@ -286,10 +286,10 @@ def busy_check(calls: int, timeout: float) -> None:
                 busy.wait()
 
 
-def _build_kernel(folder: str, out_dir: str):
+def _build_kernel(folder: str, out: str):
     """The native library built from ``folder/native_epoch.c`` with this tree's flags (older trees'
-    libmvec build where their source asks for it), loaded without the interface check (the two
-    passes' signatures are the same since version 5)."""
+    libmvec build where their source asks for it) into the file ``out``, its passes bound without
+    the interface check (:func:`anfis_torch.native.bind_passes`)."""
     import ctypes
     from pathlib import Path
 
@@ -302,21 +302,12 @@ def _build_kernel(folder: str, out_dir: str):
     if cc is None:
         sys.exit("--against: expected a C compiler, got none")
     old_mvec = "ANFIS_MVEC" in src.read_text()
-    out = os.path.join(out_dir, f"kernel_{abs(hash(str(src.resolve())))}.so")
     cmd = [cc, *native.FLAGS, *(["-DANFIS_MVEC", "-fopenmp-simd"] if old_mvec else []), str(src), "-o", out,
            *(["-lmvec", "-lm"] if old_mvec else native.LIBS)]
     res = subprocess.run(cmd, capture_output=True, text=True)
     if res.returncode != 0:
         sys.exit(f"--against: building {src} failed: {res.stderr.strip()[-500:]}")
-    lib = ctypes.CDLL(out)
-    i, lg, p = ctypes.c_int, ctypes.c_long, ctypes.c_void_p
-    lib.anfis_native_block.argtypes = [i]
-    for t in ("f32", "f64"):
-        for name, extra in (("anfis_gram", [p, p]), ("anfis_backward", [p, p, p, p])):
-            fn = getattr(lib, f"{name}_{t}")
-            fn.argtypes = [i, i, i, i, lg] + [p] * 7 + [i] + extra
-            fn.restype = i
-    return native.NativeLibrary(lib, Path(out), 0.0, True)
+    return native.NativeLibrary(native.bind_passes(ctypes.CDLL(out)), Path(out), 0.0, True)
 
 
 def against(folder: str, fits: int) -> None:
@@ -329,7 +320,8 @@ def against(folder: str, fits: int) -> None:
 
     here = Path(native.__file__).resolve().parent
     with tempfile.TemporaryDirectory() as tmp:
-        libs = {"this tree": _build_kernel(str(here), tmp), "against": _build_kernel(folder, tmp)}
+        libs = {"this tree": _build_kernel(str(here), os.path.join(tmp, "this.so")),
+                "against": _build_kernel(folder, os.path.join(tmp, "against.so"))}
         current = [None]
         saved = native.load
         native.load = lambda: current[0]  # what FusedEpoch asks for

@@ -87,7 +87,7 @@ def test_against_builds_a_tree_kernel_that_gives_the_packages_sums(bench, tmp_pa
 
     if native.load() is None:
         pytest.skip(f"native kernel unavailable: {native.unavailable_reason()}")
-    lib = bench._build_kernel(str(Path(native.__file__).resolve().parent), str(tmp_path))
+    lib = bench._build_kernel(str(Path(native.__file__).resolve().parent), str(tmp_path / "k.so"))
     g = torch.Generator().manual_seed(0)
     x = torch.rand(700, 2, 3, generator=g, dtype=torch.float64) * 0.06 + 0.05
     y = torch.rand(700, 2, generator=g, dtype=torch.float64)
@@ -103,4 +103,4 @@ def test_against_builds_a_tree_kernel_that_gives_the_packages_sums(bench, tmp_pa
         native.load = saved
     assert torch.equal(got, want)
     with pytest.raises(SystemExit, match="native_epoch.c"):
-        bench._build_kernel(str(tmp_path / "nowhere"), str(tmp_path))
+        bench._build_kernel(str(tmp_path / "nowhere"), str(tmp_path / "n.so"))

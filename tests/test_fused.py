@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from anfis_torch import ANFIS
-from anfis_torch.fused import FusedEpoch, gram_index, regressor_basis, supports_fused
+from anfis_torch.fused import FusedEpoch, gram_index, pair_basis, regressor_basis, supports_fused
 from anfis_torch.hybrid import HybridLearner, fit_hybrid, iterate_batches
 from anfis_torch.lse import CholeskySolver, GramAccumulator
 from anfis_torch.premise import AdamPremise
@@ -185,6 +185,26 @@ def test_strength_pairs_index_every_rule_pair():
                                  torch.empty(2, rules.n_strength_pairs, 5, dtype=torch.float64))
     assert rules.n_strength_pairs == 36  # (3 * 4 / 2)**2, not 9**2
     torch.testing.assert_close(pairs[:, rules.pair_index], wbar.unsqueeze(2) * wbar.unsqueeze(1))
+
+
+def test_pair_basis_maps_centred_pair_sums_to_the_plain_ones():
+    """Per sample and system: the centred regressors' pairs x'_p x'_q (p <= q) and x'_p y, times
+    pair_basis, are the plain regressors' [x, 1] pairs and x_p y (the map gram() applies to the sums)."""
+    from anfis_torch.rules import symmetric_pairs
+
+    model, x, _ = _bank(2, 3, 2)
+    y = torch.randn(x.shape[0], 2, generator=torch.Generator().manual_seed(3), dtype=torch.float64)
+    lo, hi = model.input_lower, model.input_upper
+    xc = (x.transpose(0, 1) - (lo + hi).unsqueeze(1) / 2) / ((hi - lo).unsqueeze(1) / 2)  # (S, N, D)
+    ones = torch.ones_like(xc[..., :1])
+    first, second, _ = symmetric_pairs(4)
+
+    def pairs(xa):  # (S, N, NP)
+        return torch.cat([xa[..., first] * xa[..., second], xa * y.t().unsqueeze(-1)], -1)
+
+    centred = pairs(torch.cat([xc, ones], -1))
+    plain = pairs(torch.cat([x.transpose(0, 1), ones], -1))
+    torch.testing.assert_close(torch.bmm(centred, pair_basis(model)), plain, rtol=0, atol=1e-13)
 
 
 def test_basis_maps_centred_rows_to_the_design_rows():
